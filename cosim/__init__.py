@@ -1,0 +1,1 @@
+"""Orchestrator: scenarios, scheduler, transport, world, training, evaluation, CLI."""

@@ -1,0 +1,1 @@
+"""Base-station helper: message functions (Vanilla, MHA_K, ISHA_K) and the helper node."""
