@@ -1,0 +1,143 @@
+"""The `cosim` command line. Each subcommand is a thin layer over a module of the package.
+
+Errors a user can fix (bad scenario keys, bad values, unknown methods) exit with code 2 and a
+one-line message naming the offending key and value; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from rich.console import Console
+from rich.table import Table
+
+from . import scenario as scn_mod
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A user error: printed without traceback, exit code 2."""
+
+
+def _load_scenario(path: str | None, overrides: list[str] | None = None) -> scn_mod.Scenario:
+    """The scenario at `path` (the embedded paper scenario when None), overrides applied."""
+    return scn_mod.load(path or scn_mod.builtin_path("paper"), overrides)
+
+
+# ---------------------------------------------------------------------------- validate
+def cmd_validate(args) -> int:
+    scn = _load_scenario(args.scenario, args.set)
+    console = Console()
+    w, r = scn.world, scn.radio
+    table = Table(title=f"scenario {scn.name!r} ({args.scenario})", show_header=False)
+    table.add_column("key", style="bold")
+    table.add_column("value")
+    table.add_row("method / seed", f"{scn.method} / {scn.seed}")
+    table.add_row(
+        "world",
+        f"{w.num_uavs} UAVs, {w.area_m[0]:g} x {w.area_m[1]:g} m at {w.altitude_m:g} m, "
+        f"destination {tuple(w.destination_m)}, start {w.start.mode}, horizon {w.horizon_s:g} s",
+    )
+    table.add_row(
+        "kinematics",
+        f"v_max {w.max_speed_mps:g} m/s, a_max {w.max_accel_mps2:g} m/s^2, "
+        f"wind {w.wind.model} ({w.wind.std_mps:g} m/s)",
+    )
+    table.add_row(
+        "radio",
+        f"B {r.bandwidth_hz / 1e6:g} MHz, P_N {r.noise_dbm_per_hz:g} dBm/Hz, "
+        f"fc {r.carrier_ghz:g} GHz, BS {tuple(r.bs_position_m)} at {r.bs_height_m:g} m, "
+        f"LoS model {r.los_model}",
+    )
+    table.add_row(
+        "links",
+        f"UL {r.uplink.power_dbm:g} dBm / cap {r.uplink.max_delay_s:g} s, "
+        f"DL {r.downlink.power_dbm:g} dBm / cap {r.downlink.max_delay_s:g} s, "
+        f"timed bits: {r.timed_bits}, dtype {scn.message.dtype}",
+    )
+    table.add_row("control", f"T_min {scn.control.min_interval_s:g} s")
+    n_cells = scn_mod.cell_count(scn)
+    if scn.sweep:
+        sweep = "; ".join(f"{k} = {v}" for k, v in scn.sweep.items())
+        table.add_row("sweep", f"{sweep}\n-> {n_cells} cells")
+    else:
+        table.add_row("sweep", "none (1 cell)")
+    console.print(table)
+    console.print(f"[green]ok[/green]: {n_cells} cell(s), configuration hash {scn.short_hash()}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- schema
+def cmd_schema(args) -> int:
+    if args.markdown:
+        print(scn_mod.reference_markdown(), end="")
+    else:
+        print(json.dumps(scn_mod.json_schema(), indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------------- table
+def cmd_table(args) -> int:
+    from . import table
+
+    return table.run(args)
+
+
+# ---------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cosim",
+        description=(
+            "uav-cosim: communication-control co-simulation of multi-UAV path planning "
+            "(Vanilla, MHA and ISHA helpers over emulated 3GPP UMi-AV links)."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("validate", help="check a scenario file and summarise it")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a dotted key (repeatable), e.g. --set radio.downlink.power_dbm=30",
+    )
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("schema", help="print the JSON Schema of scenario files")
+    p.add_argument("--markdown", action="store_true", help="the key reference as Markdown")
+    p.set_defaults(func=cmd_schema)
+
+    p = sub.add_parser("table", help="the paper's Table 1 from instantiated models")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--num-uavs", type=int, default=4, metavar="N", help="number of UAVs (4)")
+    p.add_argument(
+        "--methods", nargs="+", default=None, metavar="M",
+        help="methods (default: vanilla mha3 isha3 isha1; any mhaK / ishaK)",
+    )
+    p.set_defaults(func=cmd_table)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except (UsageError, scn_mod.ScenarioError, ValueError) as exc:
+        if os.environ.get("COSIM_DEBUG"):
+            raise
+        print(f"cosim: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("cosim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

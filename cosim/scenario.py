@@ -1,0 +1,417 @@
+"""Scenario files: the pydantic schema, YAML loading, `--set` overrides and sweep expansion.
+
+Every section refuses unknown keys (a typo must never be silently ignored) and every number is
+range-checked. Errors are raised as `ScenarioError`, whose message names the dotted key and the
+offending value, so the CLI can print it and exit 2.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import re
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+METHOD_PATTERN = re.compile(r"^(vanilla|mha[1-9][0-9]*|isha[1-9][0-9]*)$")
+SWEEP_SPECIAL_KEYS = ("method", "seed")
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; the message names the key and the value."""
+
+
+class _KeyedError(ValueError):
+    """A cross-field check that knows which dotted key is at fault."""
+
+    def __init__(self, key: str, value: Any, reason: str):
+        super().__init__(f"{key}: {reason} (got {value!r})")
+        self.key, self.value, self.reason = key, value, reason
+
+
+def _keyed(key: str, value: Any, reason: str) -> _KeyedError:
+    return _KeyedError(key, value, reason)
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+Point2 = tuple[float, float]
+
+
+# ---------------------------------------------------------------------------- world
+class StartConfig(_Section):
+    mode: Literal["uniform", "clustered"] = Field(
+        "uniform", description="uniform: anywhere in the area; clustered: a disc (Fig. 5 test)"
+    )
+    cluster_center_m: Point2 = Field((800.0, 800.0), description="centre of the clustered start")
+    cluster_radius_m: Positive = Field(60.0, description="radius of the clustered start disc")
+    min_separation_m: NonNegative = Field(20.0, description="minimum start distance between UAVs")
+
+
+class WindConfig(_Section):
+    model: Literal["none", "gaussian", "ou"] = Field(
+        "gaussian", description="none, i.i.d. Gaussian gusts, or Ornstein-Uhlenbeck wind"
+    )
+    std_mps: NonNegative = Field(1.0, description="wind velocity standard deviation per axis")
+    tau_s: Positive = Field(5.0, description="correlation time of the OU wind")
+
+
+class RewardConfig(_Section):
+    goal_cap: Positive = Field(1.0, description="r_g: cap of the positive reward (paper: 1)")
+    distance_unit_m: Positive = Field(
+        1.0, description="distances are divided by this before the ^-0.5 of the reward"
+    )
+    collision_weight: NonNegative = Field(1.0, description="weight of the negative reward")
+    min_distance_m: Positive = Field(
+        1.0, description="distances are clamped below this (guards the ^-0.5 singularity)"
+    )
+
+
+class WorldConfig(_Section):
+    num_uavs: Annotated[int, Field(ge=2, le=4096)] = Field(4, description="N")
+    area_m: Point2 = Field((1000.0, 1000.0), description="region [0,x] x [0,y] in metres")
+    altitude_m: Annotated[float, Field(ge=1.5, le=300.0)] = Field(
+        50.0, description="flight altitude of every UAV (UMi-AV valid up to 300 m)"
+    )
+    destination_m: Point2 = Field((0.0, 0.0), description="common destination s_g")
+    start: StartConfig = StartConfig()
+    max_speed_mps: Positive = Field(20.0, description="speed limit of every UAV")
+    max_accel_mps2: Positive = Field(5.0, description="bound of the commanded acceleration")
+    wind: WindConfig = WindConfig()
+    arrival_radius_m: Positive = Field(20.0, description="arrived when this close to s_g")
+    collision_radius_m: Positive = Field(
+        10.0, description="closer than this to another UAV counts as collision risk"
+    )
+    horizon_s: Positive = Field(200.0, description="mission time limit (simulated seconds)")
+    substep_s: Positive = Field(0.1, description="largest integration step of the plant")
+    reward: RewardConfig = RewardConfig()
+
+    @field_validator("area_m")
+    @classmethod
+    def _positive_area(cls, v):
+        if min(v) <= 0:
+            raise ValueError(f"both sides must be > 0 (got {list(v)})")
+        return v
+
+
+# ---------------------------------------------------------------------------- radio
+class LinkDirection(_Section):
+    power_dbm: Annotated[float, Field(ge=-50.0, le=70.0)] = Field(
+        description="transmit power P_T of this direction"
+    )
+    max_delay_s: Positive = Field(description="T_max: a transfer longer than this is aborted")
+
+
+class RadioConfig(_Section):
+    bandwidth_hz: Positive = Field(5e6, description="B, per UAV-helper pair (orthogonal bands)")
+    noise_dbm_per_hz: Annotated[float, Field(ge=-250.0, le=0.0)] = Field(
+        -100.0, description="P_N, noise spectral density"
+    )
+    carrier_ghz: Annotated[float, Field(ge=0.5, le=100.0)] = Field(2.0, description="f_c")
+    bs_position_m: Point2 = Field((1000.0, 1000.0), description="helper / base station (x, y)")
+    bs_height_m: Annotated[float, Field(gt=1.0, le=100.0)] = Field(
+        10.0, description="BS antenna height h_BS (the TR assumes 10 m)"
+    )
+    los_model: Literal["probabilistic", "los", "nlos", "expected"] = Field(
+        "los", description="LoS per transfer drawn, fixed LoS/NLoS, or P_LoS-weighted loss"
+    )
+    shadowing: bool = Field(False, description="add TR 36.777 log-normal shadowing per transfer")
+    uplink: LinkDirection = LinkDirection(power_dbm=40.0, max_delay_s=0.5)
+    downlink: LinkDirection = LinkDirection(power_dbm=30.0, max_delay_s=0.5)
+    timed_bits: Literal["payload+header", "payload"] = Field(
+        "payload+header",
+        description="what the emulator times: the whole message or the payload only (the paper)",
+    )
+
+
+# ---------------------------------------------------------------------------- the rest
+class ControlConfig(_Section):
+    min_interval_s: Positive = Field(0.1, description="T_min of the control interval")
+    training_interval_s: Positive = Field(0.1, description="fixed interval in training")
+
+
+class MessageConfig(_Section):
+    dtype: Literal["float32", "float16", "int8"] = Field(
+        "float32", description="wire dtype of x^n and m^n (changes the payload size)"
+    )
+
+
+class TrainingConfig(_Section):
+    episodes: Annotated[int, Field(ge=1)] = Field(1000, description="training episodes")
+    n_envs: Annotated[int, Field(ge=1)] = Field(16, description="environments stepped at once")
+    batch_size: Annotated[int, Field(ge=1)] = Field(256, description="SAC minibatch")
+    buffer_size: Annotated[int, Field(ge=1)] = Field(200_000, description="replay capacity")
+    gamma: Annotated[float, Field(gt=0, le=1)] = Field(0.99, description="discount")
+    tau: Annotated[float, Field(gt=0, le=1)] = Field(0.005, description="Polyak rate")
+    lr: Positive = Field(3e-4, description="Adam learning rate")
+    entropy: float | Literal["auto"] = Field("auto", description="SAC lambda, or auto-tuned")
+    updates_per_step: Annotated[int, Field(ge=1)] = Field(1, description="updates per env step")
+    warmup_steps: Annotated[int, Field(ge=0)] = Field(1000, description="random-action steps")
+    checkpoint_every: Annotated[int, Field(ge=1)] = Field(50, description="episodes per checkpoint")
+    beta: Positive | None = Field(None, description="attention temperature; None = sqrt(63)")
+
+
+class EvaluationConfig(_Section):
+    episodes: Annotated[int, Field(ge=1)] = Field(10, description="episodes per run / cell")
+
+
+class Scenario(_Section):
+    name: str = Field("unnamed", description="label used in outputs")
+    description: str = Field("", description="free text")
+    method: str = Field("isha3", description="vanilla, mhaK or ishaK (e.g. mha3, isha1)")
+    seed: Annotated[int, Field(ge=0)] = Field(0, description="seed of starts, wind, LoS draws")
+    world: WorldConfig = WorldConfig()
+    radio: RadioConfig = RadioConfig()
+    control: ControlConfig = ControlConfig()
+    message: MessageConfig = MessageConfig()
+    training: TrainingConfig = TrainingConfig()
+    evaluation: EvaluationConfig = EvaluationConfig()
+    sweep: dict[str, list[Any]] = Field(
+        default_factory=dict,
+        description="dotted key (or method, seed) -> list of values; the cartesian product",
+    )
+
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, v: str):
+        if not METHOD_PATTERN.match(v):
+            raise ValueError("must be vanilla, mhaK or ishaK with K >= 1")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        w, r = self.world, self.radio
+        n_other = w.num_uavs - 1
+        if self.method.startswith("isha") and int(self.method[4:]) > n_other:
+            raise _keyed("method", self.method, f"ISHA needs K <= num_uavs - 1 = {n_other}")
+        for axis, (lo, hi) in enumerate(zip((0.0, 0.0), w.area_m, strict=True)):
+            if not lo <= w.destination_m[axis] <= hi:
+                raise _keyed("world.destination_m", list(w.destination_m), "outside world.area_m")
+        if w.start.mode == "clustered":
+            for axis in (0, 1):
+                if not 0.0 <= w.start.cluster_center_m[axis] <= w.area_m[axis]:
+                    raise _keyed(
+                        "world.start.cluster_center_m", list(w.start.cluster_center_m),
+                        "outside world.area_m",
+                    )
+        corners = [(x, y) for x in (0.0, w.area_m[0]) for y in (0.0, w.area_m[1])]
+        far = max(math.dist(c, r.bs_position_m) for c in corners)
+        if far > 4000.0:
+            raise _keyed(
+                "radio.bs_position_m", list(r.bs_position_m),
+                f"the area reaches {far:.0f} m from the BS; UMi-AV is valid to 4000 m",
+            )
+        return self
+
+    def short_hash(self) -> str:
+        """Content hash of the configuration (without the sweep block)."""
+        data = self.model_dump(mode="json", exclude={"sweep"})
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# ---------------------------------------------------------------------------- loading
+def _format_validation_error(err: ValidationError, source: str) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        keyed = (e.get("ctx") or {}).get("error")
+        if isinstance(keyed, _KeyedError):
+            lines.append(f"{source}: {keyed}")
+        elif e["type"] == "extra_forbidden":
+            lines.append(f"{source}: {key}: unknown key (value {e['input']!r})")
+        elif e["type"] == "missing":
+            lines.append(f"{source}: {key}: required key is missing")
+        else:
+            msg = e["msg"].removeprefix("Value error, ")
+            lines.append(f"{source}: {key}: {msg} (got {e['input']!r})")
+    return "\n".join(lines)
+
+
+def parse_yaml(text: str, source: str = "<string>") -> dict:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ScenarioError(f"{source}: invalid YAML at {where}: {problem}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: a scenario must be a mapping (got {type(data).__name__})")
+    return data
+
+
+def from_dict(data: dict, source: str = "<scenario>") -> Scenario:
+    try:
+        scn = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_validation_error(err, source)) from None
+    _check_sweep(scn, source)
+    return scn
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Read, override (`KEY=VALUE` strings) and validate a scenario file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
+    data = parse_yaml(text, str(path))
+    if overrides:
+        data = apply_overrides(data, overrides)
+    return from_dict(data, str(path))
+
+
+def builtin_path(name: str = "paper") -> Path:
+    """Path of a scenario shipped inside the package (paper, smoke)."""
+    with resources.as_file(resources.files("cosim") / "scenarios" / f"{name}.yaml") as p:
+        if not p.exists():
+            raise ScenarioError(f"no built-in scenario named {name!r}")
+        return p
+
+
+# ---------------------------------------------------------------------------- overrides
+def set_dotted(data: dict, key: str, value: Any) -> None:
+    """Set `a.b.c` in a nested dict, creating sections as needed."""
+    parts = key.split(".")
+    node = data
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ScenarioError(f"{key}: {part!r} is not a section (it holds {child!r})")
+        node = child
+    node[parts[-1]] = value
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """`KEY=VALUE` with VALUE parsed as YAML (so numbers, lists and booleans work)."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text!r}: expected KEY=VALUE")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ScenarioError(f"--set {text!r}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key, value
+
+
+def apply_overrides(data: dict, assignments: list[str] | dict[str, Any]) -> dict:
+    """A copy of `data` with the assignments applied (dotted keys)."""
+    out = copy.deepcopy(data)
+    if isinstance(assignments, dict):
+        items = assignments.items()
+    else:
+        items = map(parse_assignment, assignments)
+    for key, value in items:
+        set_dotted(out, key, value)
+    return out
+
+
+# ---------------------------------------------------------------------------- sweeps
+def _check_sweep(scn: Scenario, source: str) -> None:
+    base = scn.model_dump(mode="json", exclude={"sweep"})
+    for key, values in scn.sweep.items():
+        if not values:
+            raise ScenarioError(f"{source}: sweep.{key}: needs at least one value (got [])")
+        _resolve_key(base, key, source)
+        for i, value in enumerate(values):
+            trial = apply_overrides(base, {key: value})
+            try:
+                Scenario.model_validate(trial)
+            except ValidationError as err:
+                detail = _format_validation_error(err, f"{source}: sweep.{key}[{i}]")
+                raise ScenarioError(detail) from None
+
+
+def _resolve_key(base: dict, key: str, source: str) -> None:
+    if key in SWEEP_SPECIAL_KEYS:
+        return
+    node: Any = base
+    walked = []
+    for part in key.split("."):
+        walked.append(part)
+        if not isinstance(node, dict) or part not in node:
+            raise ScenarioError(
+                f"{source}: sweep.{key}: unknown key {'.'.join(walked)!r}"
+            )
+        node = node[part]
+
+
+def expand(scn: Scenario) -> list[tuple[dict[str, Any], Scenario]]:
+    """Cartesian product of the sweep block: [(overrides, cell scenario)], in file order."""
+    if not scn.sweep:
+        return [({}, scn)]
+    base = scn.model_dump(mode="json", exclude={"sweep"})
+    keys = list(scn.sweep)
+    cells = []
+    for combo in itertools.product(*(scn.sweep[k] for k in keys)):
+        overrides = dict(zip(keys, combo, strict=True))
+        cells.append((overrides, Scenario.model_validate(apply_overrides(base, overrides))))
+    return cells
+
+
+def cell_count(scn: Scenario) -> int:
+    n = 1
+    for values in scn.sweep.values():
+        n *= len(values)
+    return n
+
+
+def json_schema() -> dict:
+    schema = Scenario.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "uav-cosim scenario"
+    return schema
+
+
+def reference_markdown() -> str:
+    """The scenario reference (every key, type, default, meaning) as a Markdown table."""
+    schema = json_schema()
+    rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
+
+    def kind(prop):
+        if "enum" in prop:
+            return "one of " + ", ".join(f"`{v}`" for v in prop["enum"])
+        if "anyOf" in prop:
+            return " or ".join(str(a.get("type") or a.get("const")) for a in prop["anyOf"])
+        return prop.get("type", "")
+
+    def walk(node, path):
+        for name, prop in node.get("properties", {}).items():
+            if "$ref" in prop:
+                walk(schema["$defs"][prop["$ref"].split("/")[-1]], f"{path}{name}.")
+                continue
+            bounds = [f"{op} {prop[k]:g}" for k, op in
+                      (("minimum", ">="), ("exclusiveMinimum", ">"), ("maximum", "<="),
+                       ("exclusiveMaximum", "<")) if k in prop]
+            default = prop.get("default", "required")
+            kind_text = kind(prop) + (f" ({', '.join(bounds)})" if bounds else "")
+            rows.append(
+                f"| `{path}{name}` | {kind_text} | `{default}` | {prop.get('description', '')} |"
+            )
+
+    walk(schema, "")
+    return "\n".join(rows) + "\n"

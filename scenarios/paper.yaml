@@ -1,0 +1,97 @@
+# The paper's simulation (Shiri, Seo, Park, Bennis, "Attention Based Communication and Control
+# for Multi-UAV Path Planning", Sec. IV). Each value is marked:
+#   [paper]  stated in the paper          [ours]  the paper leaves it open; our choice and why
+#   [TR]     the 3GPP TR 36.777 default
+# Validate with `cosim validate scenarios/paper.yaml`; `cosim schema` prints the JSON Schema.
+name: paper
+description: 4 UAVs, 1 km x 1 km, BS helper at the far corner; base-station power sweep (Fig. 6)
+method: isha3            # [paper] the proposed method; the sweep below runs all four
+seed: 0
+
+world:
+  num_uavs: 4            # [paper] N = 4
+  area_m: [1000, 1000]   # [paper] 1000 m x 1000 m
+  altitude_m: 50         # [paper] fixed flying height h = 50 m (UMi-AV aerial regime, > 22.5 m)
+  destination_m: [0, 0]  # [paper] s_g = 0: the corner opposite the BS
+  start:
+    mode: uniform        # [paper] "independently and randomly located inside a region"
+    cluster_center_m: [800, 800]  # [ours] the clustered start of the trajectory figure (Fig. 5)
+    cluster_radius_m: 60          # [ours]
+    min_separation_m: 20          # [ours] no UAV starts inside another's collision radius
+  max_speed_mps: 20      # [ours] a small multirotor's cruise speed
+  max_accel_mps2: 5      # [ours] about 0.5 g
+  wind:
+    model: gaussian      # [paper] "random wind perturbation"; its law is ours
+    std_mps: 1.0         # [ours] gusts of about 1 m/s per axis
+    tau_s: 5.0           # [ours] used by the ou model only
+  arrival_radius_m: 20   # [ours] "within reach of the destination"
+  collision_radius_m: 10 # [ours] two rotor spans plus margin
+  horizon_s: 200         # [ours] three times the straight-line travel time at full speed
+  substep_s: 0.1         # [ours] integration step; the co-simulation hands intervals up to 1 s
+  reward:
+    goal_cap: 1.0        # [paper] r_g = 1
+    distance_unit_m: 1.0 # [paper] distances in metres inside the ^-0.5 terms
+    collision_weight: 1.0      # [paper] r- enters with weight 1/N (the 1/N is in the formula)
+    min_distance_m: 1.0        # [ours] guard of the ^-0.5 singularity
+
+radio:
+  bandwidth_hz: 5.0e+6   # [paper] B = 5 MHz per UAV-helper pair (orthogonal bands, TDD)
+  noise_dbm_per_hz: -100 # [paper] P_N = -100 dBm/Hz. This is 74 dB above thermal noise
+                         # (-174 dBm/Hz): P_N*B = -33 dBm. The links are therefore slow; the
+                         # table below (LoS, h = 50 m, from netmodel) shows the regime.
+  carrier_ghz: 2.0       # [paper] 2 GHz
+  bs_position_m: [1000, 1000]  # [paper] the helper/BS at (1000, 1000) m
+  bs_height_m: 10        # [TR] UMi BS antenna height
+  los_model: los         # [ours] always LoS. At h = 50 m the TR's P_LoS is 0.38 at 500 m and
+                         # 0.07 at the destination corner, and an NLoS link there (134 dB) has
+                         # no throughput at any swept power (2016 bits take minutes). The paper
+                         # shows every method operating from about 27 dBm, which only the LoS
+                         # losses allow, so the paper scenario is LoS; "probabilistic" and
+                         # "expected" are one --set away.
+  shadowing: false       # [ours] deterministic links, so power sweeps are comparable cell to cell
+  uplink:
+    power_dbm: 40        # [ours] the paper sweeps only the BS power, so the UL must not be the
+                         # bottleneck: 2016 bits (x^n) take 0.38 s at the far corner at 40 dBm,
+                         # inside the 0.5 s cap everywhere in the area.
+    max_delay_s: 0.5     # [ours] half of the paper's "maximum control interval of 1 s"
+  downlink:
+    power_dbm: 30        # [paper] swept below (Fig. 6: helper transmission power)
+    max_delay_s: 0.5     # [ours] the other half of the 1 s maximum control interval
+  timed_bits: payload    # [paper] the paper counts payload bits only (63 x 32 per x^n)
+  #
+  # Airtime (s) of one DL message, per UAV, LoS, h = 50 m, B = 5 MHz, P_N = -100 dBm/Hz:
+  #   d2D     loss     | 20 dBm: van  mha3  isha1 | 27 dBm: van  mha3  isha1 | 40 dBm: van mha3 isha1
+  #   100 m   80.4 dB  |         0.46 0.15  0.05  |         0.09 0.03  0.01  |        0.01 0.00 0.00
+  #   500 m   94.7 dB  |        12.40 4.13  1.38  |         2.47 0.82  0.27  |        0.12 0.04 0.01
+  #   1000 m 101.1 dB  |        54.4 18.1   6.04  |        10.9  3.62  1.21  |        0.54 0.18 0.06
+  #   1414 m 104.3 dB  |       114   38.0  12.7   |        22.8  7.59  2.53  |        1.14 0.38 0.13
+  # (vanilla 6048 bits, mha3 = isha3 2016 bits, isha1 672 bits.) With the 0.5 s cap, low BS
+  # power leaves the UAVs far from the BS on stale messages, the fewer bits the longer they last.
+
+control:
+  min_interval_s: 0.1    # [paper] the 0.1 s control interval of training is the floor
+  training_interval_s: 0.1  # [paper] training: perfect channel, fixed 0.1 s interval
+
+message:
+  dtype: float32         # [paper] 32-bit floats
+
+training:
+  episodes: 1000         # [paper] Fig. 4 spans about 1000 episodes
+  n_envs: 16             # [ours] environments stepped as one batch
+  batch_size: 256        # [ours]
+  buffer_size: 200000    # [ours]
+  gamma: 0.99            # [ours]
+  tau: 0.005             # [ours] Polyak rate of the target V
+  lr: 3.0e-4             # [ours] Haarnoja et al. 2018
+  entropy: auto          # [ours] lambda tuned to a target entropy
+  updates_per_step: 1
+  warmup_steps: 1000
+  checkpoint_every: 50
+
+evaluation:
+  episodes: 10
+
+sweep:                   # Fig. 6: every method against the helper's (BS) transmit power
+  method: [vanilla, mha3, isha3, isha1]
+  radio.downlink.power_dbm: [20, 24, 27, 30, 33, 36, 40]
+  seed: [0, 1, 2]
