@@ -1,0 +1,64 @@
+"""The SimPy link emulator on a fixed-rate test link: times, aborts, phase ends, ages."""
+
+import numpy as np
+import pytest
+
+import netmodel as nm
+from cosim import scenario as S
+from cosim.linkemu import FixedRateChannel, HeldCopies, LinkEmulator, RadioChannel, make_transfers
+
+
+def test_phase_times_and_aborts_by_hand():
+    # 10 kbit/s for every UAV, cap 0.5 s.
+    link = FixedRateChannel(10_000).state(np.zeros((3, 2)), 30.0)
+    emu = LinkEmulator()
+    ul = make_transfers("ul", 0, link, [2016, 2016, 4000], [160, 160, 160], 40.0, 0.5)
+    delivered_at = {}
+    res = emu.run_phase(ul, on_deliver=lambda t: delivered_at.setdefault(t.uav, emu.now))
+    # 2176 bits / 10 kb/s = 0.2176 s; 4160 bits = 0.416 s; all within the cap.
+    assert delivered_at == pytest.approx({0: 0.2176, 1: 0.2176, 2: 0.416})
+    assert res.duration_s == pytest.approx(0.416)
+    dl = make_transfers("dl", 0, link, [6048, 672, 672], [160, 160, 160], 30.0, 0.5, "payload")
+    res2 = emu.run_phase(dl)
+    # payload only: 6048 bits = 0.6048 s > 0.5 -> aborted at the cap; 672 bits = 0.0672 s.
+    assert [t.delivered for t in dl] == [False, True, True]
+    assert dl[0].airtime_s == 0.5 and dl[0].t_deliver_s is None
+    assert dl[1].t_deliver_s == pytest.approx(0.416 + 0.0672)
+    assert res2.duration_s == pytest.approx(0.5)
+    # Control interval = max(T_min, UL + DL) = 0.916 s; energy = P_T * airtime.
+    assert max(0.1, res.duration_s + res2.duration_s) == pytest.approx(0.916)
+    assert dl[0].energy_j == pytest.approx(1.0 * 0.5)  # 30 dBm = 1 W, spent up to the cap
+    assert ul[2].energy_j == pytest.approx(10.0 * 0.416)  # 40 dBm = 10 W
+    emu.advance_to(1.0)
+    assert emu.now == 1.0
+
+
+def test_held_copies_ages():
+    held = HeldCopies(2)
+    held.deliver(0, b"x", generated_at_s=0.0, at_s=0.2)
+    assert held.has(0) and not held.has(1)
+    age = held.age_s(0.7)
+    assert age[0] == pytest.approx(0.7) and np.isnan(age[1])
+
+
+def test_record_satisfies_the_trace_invariants():
+    link = FixedRateChannel(1000).state(np.zeros((2, 2)), 30.0)
+    transfers = make_transfers("ul", 3, link, [100, 2000], [0, 0], 20.0, 1.0)
+    LinkEmulator().run_phase(transfers)
+    for t in transfers:
+        rec = t.record()
+        assert rec["delivered"] == (rec["timed_bits"] / rec["rate_bps"] <= rec["max_delay_s"])
+        if rec["delivered"]:
+            assert rec["airtime_s"] == pytest.approx(rec["timed_bits"] / rec["rate_bps"])
+        assert rec["round"] == 3
+
+
+def test_radio_channel_matches_netmodel():
+    scn = S.from_dict({})
+    ch = RadioChannel(scn.radio, 50.0, np.random.default_rng(0))
+    pos = np.array([[0.0, 0.0], [900.0, 1000.0]])
+    st = ch.state(pos, 27.0)
+    pl = nm.pathloss_db(np.array([np.hypot(1000, 1000), 100.0]), 50.0, 10.0, 2.0, True)
+    np.testing.assert_allclose(st.pathloss_db, pl)
+    np.testing.assert_allclose(st.rate_bps, nm.rate_bps(27.0, pl, 5e6, -100.0))
+    assert st.los.all()
