@@ -1,1 +1,24 @@
 """Base-station helper: message functions (Vanilla, MHA_K, ISHA_K) and the helper node."""
+
+from helper.attention import isha_scores, normalize
+from helper.messages import (
+    ISHA,
+    KINDS,
+    MHA,
+    HelperBank,
+    Vanilla,
+    build_message_fn,
+    message_dim,
+)
+
+__all__ = [
+    "build_message_fn",
+    "message_dim",
+    "HelperBank",
+    "isha_scores",
+    "normalize",
+    "Vanilla",
+    "MHA",
+    "ISHA",
+    "KINDS",
+]
