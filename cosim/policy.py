@@ -1,0 +1,117 @@
+"""Trained policies on disk: the agents' networks and the helper's message modules together.
+
+A policy file is a `torch.save` of plain data (str, int, float, lists, dicts and tensors), so it
+loads with `torch.load(weights_only=True)`; no pickled classes. Shipped policies live in
+`cosim/policies/<method>.pt` and are found by method name.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from agents.networks import SACAgents
+from helper import HelperBank
+
+from .atomic import write_bytes_atomic
+
+FORMAT = "uav-cosim-policy/1"
+
+
+@dataclass
+class Policy:
+    """The networks of one method: `agents` (stacked SAC nets) and `helper` (message bank)."""
+
+    method: str
+    agents: SACAgents
+    helper: HelperBank
+    helper_options: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def num_uavs(self) -> int:
+        return self.agents.n_agents
+
+    @classmethod
+    def fresh(cls, method: str, num_uavs: int, seed: int = 0, **helper_options) -> Policy:
+        """Newly initialised (untrained) networks, seeded."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            helper = HelperBank(method, num_uavs, **helper_options)
+            agents = SACAgents(num_uavs, helper.message_dim)
+        return cls(method, agents, helper, dict(helper_options), {"trained": False})
+
+    def to_state(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "method": self.method,
+            "num_uavs": self.num_uavs,
+            "obs_dim": self.agents.obs_dim,
+            "act_dim": self.agents.act_dim,
+            "embed_dim": self.agents.embed_dim,
+            "hidden": self.agents.hidden,
+            "helper_options": dict(self.helper_options),
+            "agents": self.agents.state_dict(),
+            "helper": self.helper.state_dict(),
+            "meta": dict(self.meta),
+        }
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any], source: str = "<state>") -> Policy:
+        if state.get("format") != FORMAT:
+            found = state.get("format")
+            raise ValueError(f"{source}: not a {FORMAT} policy file (format {found!r})")
+        method, n = state["method"], int(state["num_uavs"])
+        options = dict(state.get("helper_options", {}))
+        helper = HelperBank(method, n, int(state["embed_dim"]), **options)
+        agents = SACAgents(
+            n, helper.message_dim, int(state["obs_dim"]), int(state["act_dim"]),
+            int(state["embed_dim"]), int(state["hidden"]),
+        )
+        agents.load_state_dict(state["agents"])
+        helper.load_state_dict(state["helper"])
+        return cls(method, agents, helper, options, dict(state.get("meta", {})))
+
+    def save(self, path: str | Path) -> None:
+        buf = io.BytesIO()
+        torch.save(self.to_state(), buf)
+        write_bytes_atomic(Path(path), buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | Path) -> Policy:
+        try:
+            state = torch.load(Path(path), map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise ValueError(f"{path}: no such policy file") from None
+        except Exception as exc:  # a corrupt or foreign file: say which one
+            raise ValueError(f"{path}: cannot load policy ({exc})") from None
+        return cls.from_state(state, str(path))
+
+
+def shipped_path(method: str) -> Path:
+    """Where the shipped policy of `method` lives inside the package."""
+    with resources.as_file(resources.files("cosim") / "policies" / f"{method}.pt") as p:
+        return Path(p)
+
+
+def shipped_methods() -> list[str]:
+    folder = resources.files("cosim") / "policies"
+    if not folder.is_dir():
+        return []
+    return sorted(p.name[:-3] for p in folder.iterdir() if p.name.endswith(".pt"))
+
+
+def load_shipped(method: str) -> Policy:
+    path = shipped_path(method)
+    if not path.exists():
+        have = ", ".join(shipped_methods()) or "none"
+        raise ValueError(
+            f"method: no shipped policy for {method!r} (shipped: {have}); "
+            f"train one with `cosim train` and pass --policy"
+        )
+    return Policy.load(path)
