@@ -1,0 +1,534 @@
+"""Per-agent SAC networks (policy, Q1, Q2, V) with all N agents' weights stacked.
+
+Every agent n owns four networks, as in SAC (Haarnoja et al. 2018). Each network is
+
+* an encoder MLP ``input -> 63 -> 63 -> 63`` (ReLU after every layer) producing the local
+  message x^n that the UAV uploads to the helper, and
+* a head MLP ``63 + |m| -> 100 -> 100 -> 100 -> out`` (ReLU between layers, linear output)
+  fed with the concatenation of x^n and the helper's message m^n.
+
+Inputs: the policy and V encoders take the observation (``OBS_DIM``); the Q1 and Q2 encoders take
+observation and action (``OBS_DIM + ACT_DIM``). Outputs: the policy gives mean and log-std of a
+Gaussian over the pre-tanh action (``2 * ACT_DIM``); Q and V give one value.
+
+The agents do not share weights, but all N agents' weights of one layer live in one tensor of shape
+``(N, in, out)``, so a single ``torch.baddbmm`` evaluates that layer for every agent and every
+batch element. Tensors are laid out ``(*batch, N, features)``; the agent axis is always the one
+before the features. ``batch`` may be empty (one control round: ``(N, features)``).
+
+The helper's message functions live in ``helper/`` and are not imported here: a learner computes
+the embeddings of one kind for all agents with :meth:`SACAgents.embed` (or the named helpers),
+passes them to the helper's message module of that kind, and feeds the messages to the heads.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+from collections.abc import Callable, Iterator, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from agents.spaces import ACT_DIM, EMBED_DIM, OBS_DIM
+
+KINDS: tuple[str, ...] = ("policy", "q1", "q2", "v")
+"""The four network kinds of one agent, in the order used throughout (and by the helper)."""
+
+_LOG2 = math.log(2.0)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+# --------------------------------------------------------------------------------------------
+# Stacked layers
+# --------------------------------------------------------------------------------------------
+
+
+class StackedLinear(nn.Module):
+    """N independent linear layers evaluated with one ``baddbmm``.
+
+    ``weight`` has shape ``(N, in, out)`` and ``bias`` ``(N, 1, out)``; agent k computes
+    ``x @ weight[k] + bias[k]``, i.e. ``weight[k].T`` is the weight of an equivalent
+    ``nn.Linear(in, out)``. Each agent is initialised like ``nn.Linear`` (kaiming-uniform with
+    ``a = sqrt(5)`` on the weight, uniform(±1/sqrt(in)) on the bias).
+    """
+
+    def __init__(self, n_agents: int, in_features: int, out_features: int, bias: bool = True):
+        super().__init__()
+        if n_agents < 1 or in_features < 1 or out_features < 1:
+            raise ValueError(
+                f"StackedLinear needs positive sizes, got n_agents={n_agents}, "
+                f"in_features={in_features}, out_features={out_features}"
+            )
+        self.n_agents = n_agents
+        self.in_features = in_features
+        self.out_features = out_features
+        self.weight = nn.Parameter(torch.empty(n_agents, in_features, out_features))
+        if bias:
+            self.bias = nn.Parameter(torch.empty(n_agents, 1, out_features))
+        else:
+            self.register_parameter("bias", None)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        bound = 1.0 / math.sqrt(self.in_features)
+        with torch.no_grad():
+            for k in range(self.n_agents):  # init only; forward has no loop
+                # weight[k].T is an (out, in) view, so fan_in is computed as for nn.Linear.
+                nn.init.kaiming_uniform_(self.weight[k].T, a=math.sqrt(5))
+            if self.bias is not None:
+                nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward_agent_major(self, h: Tensor) -> Tensor:
+        """``(N, M, in) -> (N, M, out)``: the layout the stacked matmul works in."""
+        if self.bias is None:
+            return torch.bmm(h, self.weight)
+        return torch.baddbmm(self.bias, h, self.weight)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``(*B, N, in) -> (*B, N, out)``."""
+        return _agent_major_apply(self.forward_agent_major, x, self.n_agents, self.in_features)
+
+    def extra_repr(self) -> str:
+        return (
+            f"n_agents={self.n_agents}, in_features={self.in_features}, "
+            f"out_features={self.out_features}, bias={self.bias is not None}"
+        )
+
+
+def _agent_major_apply(
+    fn: Callable[[Tensor], Tensor], x: Tensor, n_agents: int, in_features: int
+) -> Tensor:
+    """Flatten the batch dims, move the agent axis first, apply ``fn``, and undo the layout."""
+    if x.dim() < 2 or x.shape[-2] != n_agents or x.shape[-1] != in_features:
+        raise ValueError(
+            f"expected input of shape (*batch, {n_agents}, {in_features}), got {tuple(x.shape)}"
+        )
+    batch = x.shape[:-2]
+    h = fn(x.reshape(-1, n_agents, in_features).transpose(0, 1))  # (N, M, out)
+    return h.transpose(0, 1).reshape(*batch, n_agents, h.shape[-1])
+
+
+def _make_activation(activation: type[nn.Module] | Callable[[], nn.Module]) -> nn.Module:
+    return activation()
+
+
+class StackedMLP(nn.Module):
+    """A stack of :class:`StackedLinear` layers with activations, N agents at once.
+
+    ``sizes = (in, h1, ..., out)``. ``activation`` (a module class or zero-argument factory) goes
+    between layers; ``final_activation`` (same, or None) after the last layer.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        sizes: Sequence[int],
+        activation: type[nn.Module] | Callable[[], nn.Module] = nn.ReLU,
+        final_activation: type[nn.Module] | Callable[[], nn.Module] | None = None,
+    ):
+        super().__init__()
+        sizes = tuple(int(s) for s in sizes)
+        if len(sizes) < 2:
+            raise ValueError(f"StackedMLP needs at least (in, out) sizes, got {sizes}")
+        self.n_agents = n_agents
+        self.sizes = sizes
+        layers: list[nn.Module] = []
+        for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
+            layers.append(StackedLinear(n_agents, fan_in, fan_out))
+            last = i == len(sizes) - 2
+            if not last:
+                layers.append(_make_activation(activation))
+            elif final_activation is not None:
+                layers.append(_make_activation(final_activation))
+        self.layers = nn.ModuleList(layers)
+
+    @property
+    def in_features(self) -> int:
+        return self.sizes[0]
+
+    @property
+    def out_features(self) -> int:
+        return self.sizes[-1]
+
+    def forward_agent_major(self, h: Tensor) -> Tensor:
+        """``(N, M, in) -> (N, M, out)``."""
+        for layer in self.layers:
+            if isinstance(layer, StackedLinear):
+                h = layer.forward_agent_major(h)
+            else:
+                h = layer(h)
+        return h
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``(*B, N, in) -> (*B, N, out)``; one layout change for the whole stack."""
+        return _agent_major_apply(self.forward_agent_major, x, self.n_agents, self.in_features)
+
+
+# --------------------------------------------------------------------------------------------
+# One network kind (encoder + head) for all agents
+# --------------------------------------------------------------------------------------------
+
+
+class AgentNetwork(nn.Module):
+    """Encoder + head of one network kind, for all N agents (stacked weights)."""
+
+    def __init__(
+        self,
+        n_agents: int,
+        in_dim: int,
+        msg_dim: int,
+        out_dim: int,
+        embed_dim: int = EMBED_DIM,
+        hidden: int = 100,
+    ):
+        super().__init__()
+        if msg_dim < 0:
+            raise ValueError(f"msg_dim must be >= 0, got {msg_dim}")
+        self.n_agents = n_agents
+        self.in_dim = in_dim
+        self.msg_dim = msg_dim
+        self.out_dim = out_dim
+        self.embed_dim = embed_dim
+        self.encoder = StackedMLP(
+            n_agents, (in_dim, embed_dim, embed_dim, embed_dim), final_activation=nn.ReLU
+        )
+        self.head = StackedMLP(n_agents, (embed_dim + msg_dim, hidden, hidden, hidden, out_dim))
+
+    def encode(self, inp: Tensor) -> Tensor:
+        """``(*B, N, in_dim) -> (*B, N, embed_dim)``: the local message x."""
+        return self.encoder(inp)
+
+    def head_out(self, x: Tensor, m: Tensor | None) -> Tensor:
+        """``x (*B, N, embed_dim)``, ``m (*B, N, msg_dim)`` -> ``(*B, N, out_dim)``.
+
+        ``m`` may be None only when ``msg_dim == 0``.
+        """
+        if m is None:
+            if self.msg_dim != 0:
+                raise ValueError(f"this head expects a message of size {self.msg_dim}, got None")
+            h = x
+        else:
+            if m.shape[-1] != self.msg_dim or m.shape[:-1] != x.shape[:-1]:
+                raise ValueError(
+                    f"message shape {tuple(m.shape)} does not match embedding shape "
+                    f"{tuple(x.shape)} with msg_dim={self.msg_dim}"
+                )
+            h = torch.cat((x, m), dim=-1)
+        return self.head(h)
+
+    def forward(self, inp: Tensor, m: Tensor | None) -> Tensor:
+        return self.head_out(self.encode(inp), m)
+
+
+# --------------------------------------------------------------------------------------------
+# Tanh-squashed Gaussian
+# --------------------------------------------------------------------------------------------
+
+
+def bound_log_std(raw: Tensor, low: float, high: float) -> Tensor:
+    """Map the raw head output smoothly into ``[low, high]`` (tanh rescaling, keeps gradients)."""
+    return low + 0.5 * (high - low) * (torch.tanh(raw) + 1.0)
+
+
+def tanh_log_det(pre: Tensor) -> Tensor:
+    """``log(1 - tanh(pre)^2)`` in the stable form ``2 (log 2 - pre - softplus(-2 pre))``."""
+    return 2.0 * (_LOG2 - pre - F.softplus(-2.0 * pre))
+
+
+def squashed_gaussian(
+    mean: Tensor,
+    log_std: Tensor,
+    deterministic: bool = False,
+    generator: torch.Generator | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Sample ``a = tanh(mean + std * eps)`` (reparameterised) and its log-density.
+
+    Returns ``(action (*B, N, A), log_prob (*B, N))``; the log-density is that of the squashed
+    variable, summed over the action dims. ``deterministic`` uses ``eps = 0`` (the mode of the
+    pre-tanh Gaussian) and reports the density there.
+    """
+    if deterministic:
+        pre = mean
+        log_prob = -(log_std + _HALF_LOG_2PI).sum(-1)
+    else:
+        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
+        pre = mean + log_std.exp() * eps
+        log_prob = -(0.5 * eps.square() + log_std + _HALF_LOG_2PI).sum(-1)
+    log_prob = log_prob - tanh_log_det(pre).sum(-1)
+    return torch.tanh(pre), log_prob
+
+
+# --------------------------------------------------------------------------------------------
+# All four networks of all agents
+# --------------------------------------------------------------------------------------------
+
+
+class SACAgents(nn.Module):
+    """The four SAC networks of N agents, stacked: ``.policy``, ``.q1``, ``.q2``, ``.v``, plus the
+    target ``.v_target`` (a frozen deep copy of ``.v`` updated by :meth:`polyak_update`).
+
+    ``msg_dim`` is the size of the helper's message for one agent (the same for every kind; see
+    ``helper.message_dim``). Shapes: obs ``(*B, N, obs_dim)``, act ``(*B, N, act_dim)``,
+    embeddings ``(*B, N, embed_dim)``, messages ``(*B, N, msg_dim)``, values ``(*B, N)``.
+
+    Typical learner use, with ``msg(kind, x) = bank(kind, x)[0]`` for a ``helper.HelperBank``
+    (which message module serves the target V is the learner's choice)::
+
+        xq1, xq2 = agents.q_embed(obs, act)
+        q1, q2 = agents.q_values(xq1, msg("q1", xq1), xq2, msg("q2", xq2))
+        xv = agents.v_embed(obs)
+        v = agents.v_value(xv, msg("v", xv))
+        xt = agents.v_target_embed(next_obs)
+        vt = agents.v_target_value(xt, msg("v", xt))
+        x = agents.actor_embed(obs)
+        a, logp = agents.act(x, msg("policy", x))
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        msg_dim: int,
+        obs_dim: int = OBS_DIM,
+        act_dim: int = ACT_DIM,
+        embed_dim: int = EMBED_DIM,
+        hidden: int = 100,
+        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+    ):
+        super().__init__()
+        if n_agents < 1:
+            raise ValueError(f"n_agents must be >= 1, got {n_agents}")
+        low, high = (float(b) for b in log_std_bounds)
+        if not low < high:
+            raise ValueError(
+                f"log_std_bounds must be (low, high) with low < high, got {log_std_bounds}"
+            )
+        self.n_agents = n_agents
+        self.msg_dim = msg_dim
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.embed_dim = embed_dim
+        self.hidden = hidden
+        self.log_std_bounds = (low, high)
+
+        def net(in_dim: int, out_dim: int) -> AgentNetwork:
+            return AgentNetwork(n_agents, in_dim, msg_dim, out_dim, embed_dim, hidden)
+
+        self.policy = net(obs_dim, 2 * act_dim)
+        self.q1 = net(obs_dim + act_dim, 1)
+        self.q2 = net(obs_dim + act_dim, 1)
+        self.v = net(obs_dim, 1)
+        self.v_target = copy.deepcopy(self.v)
+        self.v_target.requires_grad_(False)
+
+    # ---- generic access ------------------------------------------------------------------
+
+    def network(self, kind: str) -> AgentNetwork:
+        """The network of ``kind`` in :data:`KINDS` (``"v_target"`` also accepted)."""
+        if kind not in KINDS and kind != "v_target":
+            raise ValueError(
+                f"unknown network kind {kind!r}; expected one of {(*KINDS, 'v_target')}"
+            )
+        return getattr(self, kind)
+
+    def kind_parameters(self, *kinds: str) -> Iterator[nn.Parameter]:
+        """Parameters of the given kinds (default: the four trained networks, not v_target)."""
+        for kind in kinds or KINDS:
+            yield from self.network(kind).parameters()
+
+    def embed(self, kind: str, inp: Tensor) -> Tensor:
+        """Encoder of ``kind`` on its input (obs, or obs+act concatenated for q1/q2)."""
+        return self.network(kind).encode(inp)
+
+    def head(self, kind: str, x: Tensor, m: Tensor | None) -> Tensor:
+        """Head of ``kind``: ``(*B, N, out)``."""
+        return self.network(kind).head_out(x, m)
+
+    # ---- actor ---------------------------------------------------------------------------
+
+    def actor_embed(self, obs: Tensor) -> Tensor:
+        """x_pi ``(*B, N, embed_dim)``: what each UAV uploads at execution."""
+        return self.policy.encode(obs)
+
+    def policy_params(self, x: Tensor, m: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Mean and bounded log-std of the pre-tanh Gaussian, each ``(*B, N, act_dim)``."""
+        mean, raw = self.policy.head_out(x, m).chunk(2, dim=-1)
+        return mean, bound_log_std(raw, *self.log_std_bounds)
+
+    def act(
+        self,
+        x: Tensor,
+        m: Tensor | None,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Tanh-squashed Gaussian action in ``[-1, 1]^act_dim`` and its log-prob ``(*B, N)``."""
+        mean, log_std = self.policy_params(x, m)
+        return squashed_gaussian(mean, log_std, deterministic, generator)
+
+    # ---- critics -------------------------------------------------------------------------
+
+    def q_embed(self, obs: Tensor, act: Tensor) -> tuple[Tensor, Tensor]:
+        """(x_q1, x_q2), each ``(*B, N, embed_dim)``, from observation and action."""
+        sa = torch.cat((obs, act), dim=-1)
+        return self.q1.encode(sa), self.q2.encode(sa)
+
+    def q_values(
+        self, xq1: Tensor, mq1: Tensor | None, xq2: Tensor, mq2: Tensor | None
+    ) -> tuple[Tensor, Tensor]:
+        """(Q1, Q2), each ``(*B, N)``."""
+        return self.q1.head_out(xq1, mq1).squeeze(-1), self.q2.head_out(xq2, mq2).squeeze(-1)
+
+    def v_embed(self, obs: Tensor) -> Tensor:
+        """x_v ``(*B, N, embed_dim)``."""
+        return self.v.encode(obs)
+
+    def v_value(self, xv: Tensor, mv: Tensor | None) -> Tensor:
+        """V ``(*B, N)``."""
+        return self.v.head_out(xv, mv).squeeze(-1)
+
+    def v_target_embed(self, obs: Tensor) -> Tensor:
+        """x of the target V network ``(*B, N, embed_dim)`` (no gradient to v_target)."""
+        return self.v_target.encode(obs)
+
+    def v_target_value(self, xv_target: Tensor, mv_target: Tensor | None) -> Tensor:
+        """Target V ``(*B, N)``; the caller wraps it in ``no_grad`` or detaches as it needs."""
+        return self.v_target.head_out(xv_target, mv_target).squeeze(-1)
+
+    @torch.no_grad()
+    def polyak_update(self, tau: float) -> None:
+        """``v_target <- (1 - tau) v_target + tau v``, in place, one foreach op."""
+        if not 0.0 <= tau <= 1.0:
+            raise ValueError(f"tau must be in [0, 1], got {tau}")
+        torch._foreach_lerp_(list(self.v_target.parameters()), list(self.v.parameters()), tau)
+
+    def hard_update_target(self) -> None:
+        """Copy v into v_target."""
+        self.polyak_update(1.0)
+
+    # ---- sizes ---------------------------------------------------------------------------
+
+    def param_count_per_agent(self) -> dict[str, int]:
+        """Parameters of one agent per kind and ``'total'`` (the four networks, not v_target)."""
+        counts = {
+            kind: sum(p.numel() for p in self.network(kind).parameters()) // self.n_agents
+            for kind in KINDS
+        }
+        counts["total"] = sum(counts[k] for k in KINDS)
+        return counts
+
+
+# --------------------------------------------------------------------------------------------
+# Reference implementation: a Python loop over agents
+# --------------------------------------------------------------------------------------------
+
+
+def _mlp(sizes: Sequence[int], final_activation: bool) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
+        layers.append(nn.Linear(fan_in, fan_out))
+        if i < len(sizes) - 2 or final_activation:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class LoopAgents(nn.Module):
+    """REFERENCE ONLY (benchmarks and equivalence tests): the same four networks as
+    :class:`SACAgents`, but as a Python list of per-agent ``nn.Sequential`` MLPs evaluated in a
+    loop over agents. Do not use it in the simulator or the learner; use :class:`SACAgents`.
+
+    ``nets[kind][n]`` is a ``ModuleDict`` with ``encoder`` and ``head`` for agent n. No target
+    network and no log-std bounding beyond what :meth:`act` shares with :class:`SACAgents`.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        msg_dim: int,
+        obs_dim: int = OBS_DIM,
+        act_dim: int = ACT_DIM,
+        embed_dim: int = EMBED_DIM,
+        hidden: int = 100,
+        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+    ):
+        super().__init__()
+        self.n_agents = n_agents
+        self.msg_dim = msg_dim
+        self.log_std_bounds = (float(log_std_bounds[0]), float(log_std_bounds[1]))
+        spec = {
+            "policy": (obs_dim, 2 * act_dim),
+            "q1": (obs_dim + act_dim, 1),
+            "q2": (obs_dim + act_dim, 1),
+            "v": (obs_dim, 1),
+        }
+        self.nets = nn.ModuleDict()
+        for kind, (in_dim, out_dim) in spec.items():
+            self.nets[kind] = nn.ModuleList(
+                nn.ModuleDict(
+                    {
+                        "encoder": _mlp((in_dim, embed_dim, embed_dim, embed_dim), True),
+                        "head": _mlp((embed_dim + msg_dim, hidden, hidden, hidden, out_dim), False),
+                    }
+                )
+                for _ in range(n_agents)
+            )
+
+    @classmethod
+    def from_stacked(cls, stacked: SACAgents) -> LoopAgents:
+        """A loop copy holding exactly the weights of ``stacked`` (for equivalence checks)."""
+        loop = cls(
+            stacked.n_agents,
+            stacked.msg_dim,
+            stacked.obs_dim,
+            stacked.act_dim,
+            stacked.embed_dim,
+            stacked.hidden,
+            stacked.log_std_bounds,
+        )
+        with torch.no_grad():
+            for kind in KINDS:
+                net = stacked.network(kind)
+                for part in ("encoder", "head"):
+                    mlp = getattr(net, part)
+                    st_layers = [m for m in mlp.layers if isinstance(m, StackedLinear)]
+                    for n in range(stacked.n_agents):
+                        lin = [m for m in loop.nets[kind][n][part] if isinstance(m, nn.Linear)]
+                        for src, dst in zip(st_layers, lin, strict=True):
+                            dst.weight.copy_(src.weight[n].T)
+                            dst.bias.copy_(src.bias[n, 0])
+        return loop
+
+    def embed(self, kind: str, inp: Tensor) -> Tensor:
+        return torch.stack(
+            [self.nets[kind][n]["encoder"](inp[..., n, :]) for n in range(self.n_agents)], dim=-2
+        )
+
+    def head(self, kind: str, x: Tensor, m: Tensor | None) -> Tensor:
+        h = x if m is None else torch.cat((x, m), dim=-1)
+        return torch.stack(
+            [self.nets[kind][n]["head"](h[..., n, :]) for n in range(self.n_agents)], dim=-2
+        )
+
+    def actor_embed(self, obs: Tensor) -> Tensor:
+        return self.embed("policy", obs)
+
+    def act(
+        self,
+        x: Tensor,
+        m: Tensor | None,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        mean, raw = self.head("policy", x, m).chunk(2, dim=-1)
+        log_std = bound_log_std(raw, *self.log_std_bounds)
+        return squashed_gaussian(mean, log_std, deterministic, generator)
+
+    def param_count_per_agent(self) -> dict[str, int]:
+        counts = {
+            kind: sum(p.numel() for p in self.nets[kind].parameters()) // self.n_agents
+            for kind in KINDS
+        }
+        counts["total"] = sum(counts[k] for k in KINDS)
+        return counts
