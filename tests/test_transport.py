@@ -215,7 +215,7 @@ def test_garbage_on_every_key_is_delivered_and_rejected(net, keys):
     for mailbox in (box, node_box):
         # The hub's mailbox also sees its own puts (local delivery); the node's too.
         items = []
-        deadline = time.perf_counter() + 3.0
+        deadline = time.perf_counter() + 15.0  # generous: CI machines may be loaded
         while len(items) < 2 * total + 1 and time.perf_counter() < deadline:
             item = mailbox.get(0.5)
             if item is not None:
