@@ -87,6 +87,43 @@ def cmd_table(args) -> int:
     return table.run(args)
 
 
+# ---------------------------------------------------------------------------- run
+def cmd_run(args) -> int:
+    from . import run as run_mod
+
+    return run_mod.run_command(args)
+
+
+def _add_run_parser(sub) -> None:
+    p = sub.add_parser(
+        "run", help="fly a scenario over the emulated links (nodes on zenoh) and write traces",
+        description="Run the base configuration of a scenario with the shipped policy of its "
+                    "method (or --policy): agents and helper as zenoh nodes, links timed by the "
+                    "SimPy emulator. Writes episodes.csv, messages.parquet, energy.csv, "
+                    "traces/*.mcap, manifest.json and report.md into DIR.")
+    p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
+                   help="scenario YAML file (default: the embedded paper scenario)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--episodes", type=int, default=None, metavar="K",
+                   help="episodes (default: evaluation.episodes)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a dotted key (repeatable), e.g. --set method=isha1")
+    p.add_argument("--no-sweep", action="store_true",
+                   help="run the base configuration only (the sweep block is not expanded here)")
+    p.add_argument("--processes", action="store_true",
+                   help="agent and helper nodes as separate OS processes")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447) so an outside zenoh "
+                        "client can observe the run; loopback only unless given")
+    p.add_argument("--policy", default=None, metavar="PATH",
+                   help="policy file (default: the shipped policy of the scenario's method)")
+    p.add_argument("--no-trace", action="store_true", help="do not write MCAP traces")
+    p.add_argument("--transport", choices=("zenoh", "direct"), default="zenoh",
+                   help="direct: call the nodes without zenoh (same physics; for comparisons)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
+
+
 # ---------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -118,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="methods (default: vanilla mha3 isha3 isha1; any mhaK / ishaK)",
     )
     p.set_defaults(func=cmd_table)
+    _add_run_parser(sub)
     return parser
 
 

@@ -38,19 +38,39 @@ class RadioChannel:
         self.rng = rng
         self._bs = np.asarray(radio.bs_position_m, dtype=float)
 
-    def state(self, positions_m: np.ndarray, power_dbm: float) -> LinkState:
-        d2d = np.linalg.norm(np.asarray(positions_m, dtype=float)[..., :2] - self._bs, axis=-1)
+    @property
+    def deterministic(self) -> bool:
+        """True when the path loss depends on the positions only (no LoS or shadowing draws)."""
+        return self.radio.los_model != "probabilistic" and not self.radio.shadowing
+
+    def _pathloss(self, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.asarray(positions_m, dtype=float)
+        key = None
+        if self.deterministic:  # same positions, same loss: skip the TR formulas
+            key = pos.tobytes()
+            cached = getattr(self, "_cache", None)
+            if cached is not None and cached[0] == key:
+                return cached[1], cached[2]
+        d2d = np.linalg.norm(pos[..., :2] - self._bs, axis=-1)
         r = self.radio
         pl, los = nm.link_pathloss_db(
             r.los_model, d2d, self.altitude_m, r.bs_height_m, r.carrier_ghz,
             shadowing=r.shadowing, rng=self.rng,
         )
         pl = np.atleast_1d(pl)
+        los = np.broadcast_to(np.atleast_1d(los), pl.shape).copy()
+        if key is not None:
+            self._cache = (key, pl, los)
+        return pl, los
+
+    def state(self, positions_m: np.ndarray, power_dbm: float) -> LinkState:
+        pl, los = self._pathloss(positions_m)
+        r = self.radio
         return LinkState(
             rate_bps=np.atleast_1d(nm.rate_bps(power_dbm, pl, r.bandwidth_hz, r.noise_dbm_per_hz)),
             pathloss_db=pl,
             snr_db=np.atleast_1d(nm.snr_db(power_dbm, pl, r.bandwidth_hz, r.noise_dbm_per_hz)),
-            los=np.broadcast_to(np.atleast_1d(los), pl.shape).copy(),
+            los=los,
         )
 
 
@@ -178,29 +198,43 @@ class LinkEmulator:
     def now(self) -> float:
         return float(self.env.now)
 
-    def _transfer(self, t: Transfer, on_deliver: Callable[[Transfer], None] | None):
-        t.t_send_s = self.now
-        tau = float(nm.transfer_time_s(t.timed_bits, t.rate_bps))
-        # The transfer ends at the earlier of its delivery and the cap (env.any_of in effect).
-        t.delivered = tau <= t.max_delay_s
-        t.airtime_s = tau if t.delivered else t.max_delay_s
-        yield self.env.timeout(t.airtime_s)
-        if t.delivered:
-            t.t_deliver_s = self.now
-            if on_deliver is not None:
-                on_deliver(t)
-
     def run_phase(
         self,
         transfers: list[Transfer],
         on_deliver: Callable[[Transfer], None] | None = None,
     ) -> PhaseResult:
-        """Start every transfer now, advance the clock until all are delivered or aborted."""
+        """Start every transfer now, advance the clock until all are delivered or aborted.
+
+        Each transfer is one SimPy timeout of its airtime (tau = timed_bits / rate when
+        tau <= max_delay_s, else the cap); ``on_deliver`` runs at the simulated delivery time,
+        in time order (ties in list order). The phase ends with the last of them.
+        """
         start = self.now
-        procs = [self.env.process(self._transfer(t, on_deliver)) for t in transfers]
-        if procs:
-            self.env.run(until=self.env.all_of(procs))
+        if not transfers:
+            return PhaseResult(start, start, transfers)
+        taus = np.atleast_1d(nm.transfer_time_s(
+            [t.timed_bits for t in transfers], [t.rate_bps for t in transfers]))
+        env = self.env
+        events = []
+        for t, tau in zip(transfers, taus.tolist(), strict=True):
+            t.t_send_s = start
+            # The transfer ends at the earlier of its delivery and the cap (env.any_of in effect).
+            t.delivered = tau <= t.max_delay_s
+            t.airtime_s = tau if t.delivered else t.max_delay_s
+            ev = env.timeout(t.airtime_s, t)
+            ev.callbacks.append(self._end_of_transfer(on_deliver))
+            events.append(ev)
+        env.run(until=env.all_of(events))
         return PhaseResult(start, self.now, transfers)
+
+    def _end_of_transfer(self, on_deliver):
+        def done(ev) -> None:
+            t = ev.value
+            if t.delivered:
+                t.t_deliver_s = self.now
+                if on_deliver is not None:
+                    on_deliver(t)
+        return done
 
     def advance_to(self, t_s: float) -> None:
         """Move the clock to t_s (the end of the control interval)."""

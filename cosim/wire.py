@@ -8,7 +8,8 @@ Header layout, version 1 (all integers little-endian, offsets in bytes)::
 
      0  magic        4s   b"UAVC"
      4  version      u8   1
-     5  kind         u8   1 = uplink embedding x^n, 2 = downlink helper message m^n
+     5  kind         u8   1 = uplink embedding x^n, 2 = downlink helper message m^n,
+                          16..22 = control plane (see Kind)
      6  dtype        u8   1 = float32, 2 = float16, 3 = int8 (+ float32 scale)
      7  flags        u8   reserved, must be 0
      8  sender       u16  UAV index, 0xFFFF = helper
@@ -40,6 +41,7 @@ __all__ = [
     "MAGIC",
     "VERSION",
     "HELPER",
+    "EMULATOR",
     "FIXED_HEADER_SIZE",
     "MAX_NDIM",
     "MAX_PAYLOAD_BYTES",
@@ -59,6 +61,7 @@ __all__ = [
 MAGIC = b"UAVC"
 VERSION = 1
 HELPER = 0xFFFF  # sender/receiver id of the helper (base station)
+EMULATOR = 0xFFFE  # sender/receiver id of the orchestrator (link emulator + world)
 
 _FIXED = struct.Struct("<4sBBBBHHIdfIIB")
 FIXED_HEADER_SIZE = _FIXED.size  # 37
@@ -69,10 +72,19 @@ MAX_PAYLOAD_BYTES = 16 * 1024 * 1024  # sanity bound; a v1 message is a few hund
 
 
 class Kind(IntEnum):
-    """Message kinds. Codes 3..255 are free for future kinds (control, acks, ...)."""
+    """Message kinds. 1-2: the radio links (timed by the emulator). 16-22: the control plane
+    between the orchestrator and the nodes (never timed; see docs/wire-format.md). Other codes
+    are free for future kinds and rejected by this version."""
 
     UPLINK = 1  # x^n, agent -> helper
     DOWNLINK = 2  # m^n, helper -> agent
+    OBSERVATION = 16  # o^n, orchestrator -> agent n: starts round k
+    ACTION = 17  # u^n, agent n -> orchestrator
+    UL_END = 18  # delivered mask (N,), orchestrator -> helper: compute from what you hold
+    DL_END = 19  # empty, orchestrator -> agent n: your DL of round k is not coming, act
+    ATTENTION = 20  # scores (N, H, N), helper -> orchestrator (for the trace)
+    RESET = 21  # empty, orchestrator -> node: new episode, forget held copies
+    SHUTDOWN = 22  # empty, orchestrator -> node: leave
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,343 @@
+"""Hosting the agent and helper nodes on zenoh, in a thread or in their own OS process.
+
+:class:`NodeRunner` gives one node (``agents.node.AgentNode`` or ``helper.node.HelperNode``)
+its own zenoh *client* session connected to the emulator's hub, subscribes it to its input
+keys, publishes what it sends, and calls ``node.handle(channel, payload, key)`` from its own
+thread (never from a zenoh callback, which only queues). Startup order, as the transport
+requires: publishers (waiting until the hub's inbox matches them), then subscribers, then the
+liveliness token ``alive/<node>``; the orchestrator starts the first round only once it sees
+every token.
+
+Transit measurement. Every put carries a 16-byte zenoh attachment ``<dd``: the sender's
+``time.perf_counter()`` at the put, and a *reported* transit (NaN if none): a node that
+received a forwarded message (hub -> node crossing, measured here on receipt) reports that
+crossing on its next message about the same UAV (the agent on its action, the helper on the
+downlink to that UAV). The orchestrator adds it to the crossing it measures itself (node ->
+hub) to get ``wall_transport_s`` of a transfer. ``perf_counter`` is CLOCK_MONOTONIC on Linux,
+comparable across processes of one host.
+
+Run as a program (``--processes``)::
+
+    python -m cosim.nodeproc --connect tcp/127.0.0.1:PORT --run-id RUN --policy P.pt \\
+        --node agent --uavs 0,1 [--dtype float16] [--stochastic --seed S]
+    python -m cosim.nodeproc --connect ... --run-id RUN --policy P.pt --node helper [--attention]
+
+The process loads the policy file itself, hosts the listed nodes (one session each) and exits
+on a ``SHUTDOWN`` frame, when the emulator's liveliness token disappears, or when its parent
+process is gone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import queue
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from agents.node import ActorWeights, AgentNode
+from helper.node import HelperNode
+
+from . import wire
+from .transport import Keys, Liveliness, declare_publisher, open_client, wait_matching
+
+__all__ = [
+    "ATTACHMENT",
+    "RunKeys",
+    "NodeRunner",
+    "msg_shape_for",
+    "make_agent_node",
+    "make_helper_node",
+    "agent_wiring",
+    "helper_wiring",
+    "main",
+]
+
+ATTACHMENT = struct.Struct("<dd")  # (perf_counter at the put, reported transit or NaN)
+_NAN = float("nan")
+
+
+class RunKeys:
+    """Every key expression of one run (see docs/wire-format.md, "Key expressions")."""
+
+    def __init__(self, run_id: str):
+        self.keys = Keys(run_id)
+        self.root = self.keys.root
+
+    def ul_tx(self, n) -> str:
+        return self.keys.ul_tx(n)
+
+    def ul_rx(self, n) -> str:
+        return self.keys.ul_rx(n)
+
+    def dl_tx(self, n) -> str:
+        return self.keys.dl_tx(n)
+
+    def dl_rx(self, n) -> str:
+        return self.keys.dl_rx(n)
+
+    def agent_ctl(self, n: int) -> str:
+        return self.keys.ctl(f"uav{int(n)}")
+
+    @property
+    def helper_ctl(self) -> str:
+        return self.keys.ctl("helper")
+
+    def act_tx(self, n: int) -> str:
+        return f"{self.root}/act/tx/{int(n)}"
+
+    @property
+    def att_tx(self) -> str:
+        return f"{self.root}/att/tx/helper"
+
+    def drop_tx(self, node: str) -> str:
+        return f"{self.root}/drop/tx/{node}"
+
+    @property
+    def inbox(self) -> str:
+        """What the orchestrator subscribes to: everything nodes send (``*/tx/*``)."""
+        return f"{self.root}/*/tx/*"
+
+
+def msg_shape_for(method: str, n_agents: int, msg_dim: int, embed_dim: int = 63) -> tuple:
+    """Wire shape of one m^n: ``(N - 1, embed_dim)`` for Vanilla, ``(msg_dim,)`` otherwise."""
+    if method.strip().lower() == "vanilla":
+        return (n_agents - 1, embed_dim)
+    return (msg_dim,)
+
+
+Publish = Callable[[str, bytes, "int | None"], None]
+
+
+def make_agent_node(policy, n: int, publish: Publish, *, dtype: str = "float32",
+                    deterministic: bool = True, seed: int | None = None) -> AgentNode:
+    """Agent node n of ``policy`` (a ``cosim.policy.Policy``), its actor weights copied out."""
+    agents = policy.agents
+    return AgentNode(
+        n, ActorWeights.from_agents(agents, n),
+        msg_shape_for(policy.method, agents.n_agents, agents.msg_dim, agents.embed_dim),
+        codec=wire, publish=publish, dtype=dtype, deterministic=deterministic, seed=seed,
+    )
+
+
+def make_helper_node(policy, publish: Publish, *, dtype: str = "float32",
+                     send_attention: bool = False) -> HelperNode:
+    agents = policy.agents
+    return HelperNode(
+        agents.n_agents, policy.helper["policy"],
+        msg_shape_for(policy.method, agents.n_agents, agents.msg_dim, agents.embed_dim),
+        codec=wire, publish=publish, embed_dim=agents.embed_dim, dtype=dtype,
+        send_attention=send_attention,
+    )
+
+
+def agent_wiring(keys: RunKeys, n: int):
+    """(subscriptions {key: channel}, publications {(channel, uav): key}, report map)."""
+    subs = {keys.agent_ctl(n): "ctl", keys.dl_rx(n): "dl"}
+    pubs = {("ul", n): keys.ul_tx(n), ("act", n): keys.act_tx(n),
+            ("drop", n): keys.drop_tx(f"uav{n}")}
+    return subs, pubs, ("dl", "act")
+
+
+def helper_wiring(keys: RunKeys, n_agents: int):
+    subs = {keys.ul_rx("*"): "ul", keys.helper_ctl: "ctl"}
+    pubs = {("dl", n): keys.dl_tx(n) for n in range(n_agents)}
+    pubs[("att", None)] = keys.att_tx
+    pubs[("drop", None)] = keys.drop_tx("helper")
+    return subs, pubs, ("ul", "dl")
+
+
+class NodeRunner:
+    """One node on its own zenoh client session; :meth:`serve` runs it until told to stop.
+
+    ``subs``: {key expression: channel}; ``pubs``: {(channel, uav): key}; ``report``:
+    (channel received, channel published) -- a transit measured on receipt of the first is
+    reported on the next put of the second for the same UAV.
+    """
+
+    def __init__(self, connect, keys: RunKeys, name: str, subs: dict, pubs: dict,
+                 report: tuple[str, str] | None = None, *, lease_ms: int | None = 1000,
+                 watch_hub: bool = False):
+        self.connect = connect
+        self.keys = keys
+        self.name = name
+        self.subs = dict(subs)
+        self.pub_keys = dict(pubs)
+        self.report_from, self.report_to = report or (None, None)
+        self.lease_ms = lease_ms
+        self.watch_hub = watch_hub
+        self.node = None
+        self.session: zenoh.Session | None = None
+        self._q: queue.Queue = queue.Queue()
+        self._pubs: dict = {}
+        self._subs: list = []
+        self._pending: dict = {}
+        self._live: Liveliness | None = None
+        self.stop_event = threading.Event()
+        self.callback_errors = 0
+
+    # ------------------------------------------------------------------ zenoh side
+    def _callback(self, channel: str):
+        q = self._q
+
+        def on_sample(sample) -> None:  # zenoh thread: queue only
+            try:
+                att = sample.attachment
+                q.put_nowait((channel, str(sample.key_expr), sample.payload.to_bytes(),
+                              att.to_bytes() if att is not None else None,
+                              time.perf_counter()))
+            except Exception:  # noqa: BLE001
+                self.callback_errors += 1
+        return on_sample
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        """Open the session, declare publishers (matched), subscribers, then the token."""
+        kwargs = {} if self.lease_ms is None else {"lease_ms": self.lease_ms}
+        self.session = open_client(self.connect, **kwargs)
+        for ck, key in self.pub_keys.items():
+            self._pubs[ck] = declare_publisher(self.session, key)
+        for ck, pub in self._pubs.items():
+            if not wait_matching(pub, timeout_s):
+                raise RuntimeError(f"{self.name}: nobody subscribes to {self.pub_keys[ck]}")
+        for key, channel in self.subs.items():
+            self._subs.append(self.session.declare_subscriber(key, self._callback(channel)))
+        self._live = Liveliness(self.session, self.keys.keys, watch=self.watch_hub)
+        self._live.declare(self.name)
+
+    def publish(self, channel: str, payload: bytes, uav: int | None = None) -> None:
+        pub = self._pubs.get((channel, uav))
+        if pub is None:
+            return  # nothing wired for it (e.g. drop reports of a node run without them)
+        rep = self._pending.pop(uav, _NAN) if channel == self.report_to else _NAN
+        pub.put(payload, attachment=ATTACHMENT.pack(time.perf_counter(), rep))
+
+    def _note_transit(self, channel, key, att, t_recv) -> None:
+        if channel != self.report_from or att is None or len(att) != ATTACHMENT.size:
+            return
+        t_put, _ = ATTACHMENT.unpack(att)
+        if not math.isfinite(t_put):
+            return
+        try:
+            uav = int(key.rsplit("/", 1)[1])
+        except ValueError:
+            return
+        self._pending[uav] = t_recv - t_put
+
+    # ------------------------------------------------------------------ node side
+    def serve(self, poll_s: float = 0.25) -> None:
+        """Hand queued messages to the node until SHUTDOWN, :attr:`stop_event`, or (with
+        ``watch_hub``) the emulator's token vanishing / the parent process dying."""
+        node, q = self.node, self._q
+        parent = os.getppid()
+        hub_seen = False
+        poll = getattr(node, "poll", None)
+        while not self.stop_event.is_set() and not node.stopped:
+            try:
+                channel, key, payload, att, t_recv = q.get(
+                    timeout=poll_s if getattr(node, "pending", None) is None else 0.01)
+            except queue.Empty:
+                if poll is not None:
+                    poll()
+                if self.watch_hub:
+                    alive = self._live.alive()
+                    hub_seen = hub_seen or "emulator" in alive
+                    if (hub_seen and "emulator" not in alive) or os.getppid() != parent:
+                        return
+                continue
+            self._note_transit(channel, key, att, t_recv)
+            node.handle(channel, payload, key)
+
+    def close(self) -> None:
+        for closer in ([self._live.close] if self._live else []) + \
+                [s.undeclare for s in self._subs] + \
+                ([self.session.close] if self.session is not None else []):
+            try:
+                closer()
+            except Exception:  # noqa: BLE001 - close the rest regardless
+                pass
+        self._subs = []
+
+
+# ---------------------------------------------------------------------- process entry
+
+
+def _parse_uavs(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            a, b = part.split("-", 1)
+            out.extend(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m cosim.nodeproc",
+                                 description="host uav-cosim agent or helper nodes")
+    ap.add_argument("--connect", required=True, help="the hub's endpoint")
+    ap.add_argument("--run-id", required=True)
+    ap.add_argument("--policy", required=True, help="policy file (.pt)")
+    ap.add_argument("--node", choices=("agent", "helper"), required=True)
+    ap.add_argument("--uavs", default="0", help="agent indices hosted here, e.g. 0,1 or 0-7")
+    ap.add_argument("--dtype", default="float32", choices=sorted(wire.DTYPES))
+    ap.add_argument("--attention", action="store_true", help="helper: publish the scores")
+    ap.add_argument("--stochastic", action="store_true", help="agents: sample actions")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lease-ms", type=int, default=1000)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from .policy import Policy
+
+    torch.set_num_threads(max(1, args.threads))
+    policy = Policy.load(args.policy)
+    keys = RunKeys(args.run_id)
+    runners: list[NodeRunner] = []
+    if args.node == "helper":
+        subs, pubs, rep = helper_wiring(keys, policy.num_uavs)
+        r = NodeRunner(args.connect, keys, "helper", subs, pubs, rep, lease_ms=args.lease_ms,
+                       watch_hub=True)
+        r.node = make_helper_node(policy, r.publish, dtype=args.dtype,
+                                  send_attention=args.attention)
+        runners.append(r)
+    else:
+        for n in _parse_uavs(args.uavs):
+            subs, pubs, rep = agent_wiring(keys, n)
+            r = NodeRunner(args.connect, keys, f"uav{n}", subs, pubs, rep,
+                           lease_ms=args.lease_ms, watch_hub=True)
+            r.node = make_agent_node(policy, n, r.publish, dtype=args.dtype,
+                                     deterministic=not args.stochastic,
+                                     seed=args.seed * 100003 + n)
+            runners.append(r)
+    try:
+        for r in runners:
+            r.start()
+        threads = [threading.Thread(target=r.serve, name=r.name, daemon=True)
+                   for r in runners[1:]]
+        for t in threads:
+            t.start()
+        runners[0].serve()
+        for r in runners[1:]:
+            r.stop_event.set()
+        for t in threads:
+            t.join(2.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for r in runners:
+            r.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

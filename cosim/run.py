@@ -1,0 +1,316 @@
+"""`cosim run`: fly a scenario's base configuration over the emulated links and write the outputs.
+
+Output directory (every file written atomically)::
+
+    episodes.csv        one row per episode (metrics, stale fractions, energy, settings)
+    messages.parquet    one row per UL/DL transfer: the /link fields + episode
+    energy.csv          joules per episode, UAV and direction
+    traces/episode_XXX.mcap   /link, /round, /uav/poses, /uav/state, /helper/attention, /drops
+    manifest.json       scenario (hash + resolved), method, policy + sha256, seeds, versions,
+                        git revision, command line, wall time
+    report.md           the headline table
+
+Ctrl-C finishes the trace of the episode in flight (marked interrupted) and writes the outputs
+of the episodes completed so far.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import platform
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import scenario as scn_mod
+from .atomic import write_csv_atomic, write_json_atomic, write_parquet_atomic, write_text_atomic
+from .policy import Policy, load_shipped, shipped_path
+from .runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
+from .trace import LINK_FIELDS
+
+__all__ = ["run_command", "run_scenario", "episode_row", "write_outputs"]
+
+EPISODE_COLUMNS = (
+    "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "seed",
+    "travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",
+    "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction", "stale_dl_fraction",
+    "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype", "transport",
+    "lost_ul", "lost_dl", "lost_act", "drops",
+)
+_PACKAGES = ("uav-cosim", "numpy", "torch", "eclipse-zenoh", "simpy", "mcap", "pandas", "pyarrow",
+             "pydantic", "rich")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _git_revision() -> dict[str, Any] | None:
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5)
+        if rev.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=here, capture_output=True, text=True, timeout=5)
+        return {"commit": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
+    s = res.summary
+    return {
+        "episode": res.index, "method": scn.method,
+        "ul_power_dbm": scn.radio.uplink.power_dbm, "dl_power_dbm": scn.radio.downlink.power_dbm,
+        "bandwidth_hz": scn.radio.bandwidth_hz, "seed": res.seed,
+        "travel_time_mean_s": s["travel_time_mean_s"], "travel_time_max_s": s["travel_time_max_s"],
+        "arrived_fraction": s["arrived_fraction"], "collision_risk": s["collision_risk"],
+        "collision_events": s["collision_events"], "rounds": res.rounds,
+        "mean_interval_s": res.mean_interval_s, "stale_ul_fraction": res.stale_ul_fraction,
+        "stale_dl_fraction": res.stale_dl_fraction, "energy_ul_j": res.energy_ul_j,
+        "energy_dl_j": res.energy_dl_j, "sim_time_s": res.sim_time_s, "wall_s": res.wall_s,
+        "dtype": scn.message.dtype, "transport": transport, "lost_ul": res.lost["ul"],
+        "lost_dl": res.lost["dl"], "lost_act": res.lost["act"],
+        "drops": int(sum(res.drops.values())),
+    }
+
+
+def _energy_rows(res: EpisodeResult) -> list[dict[str, Any]]:
+    rows = []
+    n = res.energy_j.shape[0]
+    for d, direction in enumerate(("ul", "dl")):
+        airtime = np.zeros(n)
+        count = np.zeros(n, dtype=int)
+        for rec in res.records:
+            if rec["direction"] == direction:
+                airtime[rec["uav"]] += rec["airtime_s"]
+                count[rec["uav"]] += 1
+        for u in range(n):
+            rows.append({"episode": res.index, "uav": u, "direction": direction,
+                         "energy_j": float(res.energy_j[u, d]), "transfers": int(count[u]),
+                         "airtime_s": float(airtime[u])})
+    return rows
+
+
+def _fmt(x: Any, digits: int = 3) -> str:
+    if isinstance(x, float):
+        return "nan" if not math.isfinite(x) else f"{x:.{digits}g}"
+    return str(x)
+
+
+def _report(scn, rows: list[dict], manifest: dict) -> str:
+    cols = [("episode", "ep"), ("travel_time_mean_s", "travel mean [s]"),
+            ("travel_time_max_s", "travel max [s]"), ("arrived_fraction", "arrived"),
+            ("collision_risk", "collision risk"), ("collision_events", "events"),
+            ("rounds", "rounds"), ("mean_interval_s", "interval [s]"),
+            ("stale_ul_fraction", "stale UL"), ("stale_dl_fraction", "stale DL"),
+            ("energy_ul_j", "E UL [J]"), ("energy_dl_j", "E DL [J]")]
+    lines = [
+        f"# uav-cosim run: {scn.name} ({scn.method})", "",
+        f"- {scn.world.num_uavs} UAVs; UL {scn.radio.uplink.power_dbm:g} dBm, "
+        f"DL {scn.radio.downlink.power_dbm:g} dBm, B {scn.radio.bandwidth_hz / 1e6:g} MHz, "
+        f"LoS model {scn.radio.los_model}, timed bits {scn.radio.timed_bits}, "
+        f"dtype {scn.message.dtype}",
+        f"- episodes: {len(rows)} completed of {manifest['episodes_requested']}"
+        + (" (interrupted)" if manifest["interrupted"] else ""),
+        f"- transport: {manifest['transport']}; wall time {manifest['wall_time_s']:.1f} s; "
+        f"configuration hash {manifest['scenario_hash']}",
+        "", "| " + " | ".join(h for _, h in cols) + " |", "|" + "---|" * len(cols),
+    ]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r[c]) for c, _ in cols) + " |")
+    if len(rows) > 1:
+        mean = {c: float(np.mean([r[c] for r in rows])) for c, _ in cols[1:]}
+        lines.append("| **mean** | " + " | ".join(_fmt(mean[c]) for c, _ in cols[1:]) + " |")
+    lines += ["", "Travel time: first arrival within the arrival radius, UAVs that never arrive "
+              "counted at the horizon. Collision risk: fraction of (UAV, round) samples with "
+              "the nearest other UAV closer than the collision radius. Stale: fraction of "
+              "(UAV, round) messages not delivered in their round (aborted at the cap or lost). "
+              "Energy: P_T x airtime summed over the episode (UL: the UAVs, DL: the BS).", ""]
+    return "\n".join(lines)
+
+
+def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict) -> None:
+    """Write every output file for the completed ``results`` (atomically, each)."""
+    import pandas as pd
+
+    rows = [episode_row(scn, r, manifest["transport"]) for r in results]
+    write_csv_atomic(pd.DataFrame(rows, columns=list(EPISODE_COLUMNS)), out / "episodes.csv")
+    msg_rows = [{**rec, "episode": r.index} for r in results for rec in r.records]
+    frame = pd.DataFrame(msg_rows, columns=[*LINK_FIELDS, "episode"])
+    for c in ("t_deliver_s", "pathloss_db", "snr_db", "age_s", "wall_transport_s"):
+        frame[c] = pd.to_numeric(frame[c], errors="coerce").astype("float64")
+    write_parquet_atomic(frame, out / "messages.parquet", index=False)
+    energy = [row for r in results for row in _energy_rows(r)]
+    write_csv_atomic(pd.DataFrame(energy, columns=["episode", "uav", "direction", "energy_j",
+                                                   "transfers", "airtime_s"]),
+                     out / "energy.csv")
+    manifest = {**manifest, "episodes_completed": len(results),
+                "episode_seeds": [r.seed for r in results]}
+    write_json_atomic(out / "manifest.json", manifest)
+    write_text_atomic(out / "report.md", _report(scn, rows, manifest))
+
+
+def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
+    if path is None:
+        policy = load_shipped(scn.method)  # ValueError naming `method` when none is shipped
+        ppath = shipped_path(scn.method)
+    else:
+        policy, ppath = Policy.load(path), Path(path)
+    if policy.method != scn.method:
+        raise ValueError(f"method: the policy {ppath.name} is for {policy.method!r}, the scenario "
+                         f"says {scn.method!r} (got {scn.method!r}); pass --set "
+                         f"method={policy.method}")
+    if policy.num_uavs != scn.world.num_uavs:
+        raise ValueError(f"world.num_uavs: the policy {ppath.name} is for {policy.num_uavs} UAVs "
+                         f"(got {scn.world.num_uavs})")
+    return policy, ppath
+
+
+def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: str | None = None,
+                 options: RuntimeOptions | None = None, trace: bool = True,
+                 command: list[str] | None = None, progress: bool = True,
+                 source: str = "") -> list[EpisodeResult]:
+    """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``."""
+    policy, ppath = _load_policy(scn, policy_path)
+    options = options or RuntimeOptions()
+    episodes = int(episodes or scn.evaluation.episodes)
+    if episodes < 1:
+        raise ValueError(f"--episodes: must be >= 1 (got {episodes})")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if trace:
+        (out / "traces").mkdir(exist_ok=True)
+    transport = ("direct" if options.transport == "direct" else
+                 "zenoh-processes" if options.processes else "zenoh-threads")
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    results: list[EpisodeResult] = []
+    interrupted = False
+    bar = _Progress(episodes, scn.world.horizon_s, enabled=progress)
+    try:
+        with bar, Runtime(scn, policy, policy_path=ppath, options=options) as rt:
+            for e in range(episodes):
+                path = out / "traces" / f"episode_{e:03d}.mcap" if trace else None
+                res = rt.run_episode(e, trace_path=path, on_round=bar.on_round,
+                                     trace_metadata={"scenario_hash": scn.short_hash()})
+                results.append(res)
+                bar.episode_done(e)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        manifest = {
+            "tool": "uav-cosim run", "scenario_name": scn.name, "scenario_source": source,
+            "scenario_hash": scn.short_hash(),
+            "scenario": scn.model_dump(mode="json", exclude={"sweep"}),
+            "sweep_expanded": False, "method": scn.method,
+            "policy": {"path": str(ppath), "sha256": _sha256(ppath),
+                       "trained": policy.meta.get("trained")},
+            "seed": scn.seed, "episodes_requested": episodes, "transport": transport,
+            "listen": list(options.listen), "trace": trace, "versions": _versions(),
+            "git": _git_revision(), "command": list(command if command is not None else sys.argv),
+            "started_utc": started.isoformat(), "wall_time_s": time.perf_counter() - t0,
+            "interrupted": interrupted,
+            "episode_seed_rule": "numpy SeedSequence([scenario.seed, episode]).generate_state(1)",
+        }
+        write_outputs(out, scn, results, manifest)
+    if interrupted:
+        raise KeyboardInterrupt
+    return results
+
+
+class _Progress:
+    """A rich progress bar over simulated time, with rounds per wall second and the ETA."""
+
+    def __init__(self, episodes: int, horizon_s: float, enabled: bool = True):
+        self.enabled = enabled
+        self.horizon = float(horizon_s)
+        self.episodes = episodes
+        self.rounds = 0
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+        if enabled:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.progress = Progress(
+                TextColumn("[bold]{task.description}"), BarColumn(),
+                TextColumn("{task.fields[rps]:>7} rounds/s"), TimeElapsedColumn(),
+                TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True),
+                transient=False)
+            self.task = self.progress.add_task(f"episode 1/{episodes}", total=episodes * horizon_s,
+                                               rps="-")
+
+    def __enter__(self):
+        if self.enabled:
+            self.progress.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self.progress.stop()
+
+    def on_round(self, info: RoundInfo) -> None:
+        self.rounds += 1
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if now - self._last < 0.1 and not info.done:
+            return
+        self._last = now
+        rps = self.rounds / max(now - self.t0, 1e-9)
+        done = info.episode * self.horizon + min(info.t_s + info.interval_s, self.horizon)
+        self.progress.update(self.task, completed=done, rps=f"{rps:.0f}",
+                             description=f"episode {info.episode + 1}/{self.episodes}")
+
+    def episode_done(self, e: int) -> None:
+        if self.enabled:
+            self.progress.update(self.task, completed=(e + 1) * self.horizon)
+
+
+def run_command(args) -> int:
+    """The `cosim run` subcommand (see cosim/cli.py for the flags)."""
+    source = args.scenario or "embedded paper scenario"
+    scn = scn_mod.load(args.scenario or scn_mod.builtin_path("paper"), args.set)
+    if scn.sweep and not args.no_sweep:
+        cells = scn_mod.cell_count(scn)
+        print(f"cosim run: the scenario's sweep block ({cells} cells) was not expanded; running "
+              "its base configuration (pass --no-sweep to silence this)", file=sys.stderr)
+    options = RuntimeOptions(transport=args.transport, processes=args.processes,
+                             listen=tuple(args.listen or ()))
+    results = run_scenario(scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
+                           options=options, trace=not args.no_trace, source=source,
+                           progress=not args.quiet)
+    print(f"cosim run: {len(results)} episode(s) -> {args.out} "
+          f"(episodes.csv, messages.parquet, energy.csv, manifest.json, report.md"
+          + (", traces/" if not args.no_trace else "") + ")")
+    return 0
