@@ -13,9 +13,10 @@ Per control round k the node
 The node knows neither zenoh nor the wire format's module: the caller injects a ``codec``
 (an object with ``encode``, ``decode``, ``peek_header``, ``Kind``, ``HELPER`` and
 ``EMULATOR``, i.e. the module ``cosim.wire``) and a ``publish(channel, payload, uav)``
-function. Incoming bytes are handed to :meth:`AgentNode.handle` with the channel they arrived on (``"ctl"`` or ``"dl"``). Every
-malformed, unexpected or late input is dropped and counted (:attr:`AgentNode.drops`) and
-reported once on the ``"drop"`` channel (a small JSON object); it never raises.
+function. Incoming bytes are handed to :meth:`AgentNode.handle` with the channel they arrived
+on (``"ctl"`` or ``"dl"``). Every malformed, unexpected or late input is dropped and counted
+(:attr:`AgentNode.drops`) and reported once on the ``"drop"`` channel (a small JSON object);
+it never raises.
 
 The actor is agent n's slice of the stacked SAC policy network, copied once into small float32
 numpy arrays (:class:`ActorWeights`): a node runs one agent's network, not all N, and numpy is

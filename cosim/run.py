@@ -193,8 +193,12 @@ def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
 def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: str | None = None,
                  options: RuntimeOptions | None = None, trace: bool = True,
                  command: list[str] | None = None, progress: bool = True,
-                 source: str = "") -> list[EpisodeResult]:
-    """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``."""
+                 source: str = "", on_round=None) -> list[EpisodeResult]:
+    """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``.
+
+    ``on_round(RoundInfo)`` is called after every round (after the progress bar). A
+    ``KeyboardInterrupt`` (Ctrl-C) finishes the trace in flight, writes the outputs of the
+    completed episodes and is re-raised."""
     policy, ppath = _load_policy(scn, policy_path)
     options = options or RuntimeOptions()
     episodes = int(episodes or scn.evaluation.episodes)
@@ -215,7 +219,7 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
         with bar, Runtime(scn, policy, policy_path=ppath, options=options) as rt:
             for e in range(episodes):
                 path = out / "traces" / f"episode_{e:03d}.mcap" if trace else None
-                res = rt.run_episode(e, trace_path=path, on_round=bar.on_round,
+                res = rt.run_episode(e, trace_path=path, on_round=_chain(bar.on_round, on_round),
                                      trace_metadata={"scenario_hash": scn.short_hash()})
                 results.append(res)
                 bar.episode_done(e)
@@ -240,6 +244,15 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     if interrupted:
         raise KeyboardInterrupt
     return results
+
+
+def _chain(*fns):
+    fns = [f for f in fns if f is not None]
+
+    def call(info):
+        for f in fns:
+            f(info)
+    return call
 
 
 class _Progress:

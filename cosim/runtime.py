@@ -226,7 +226,9 @@ class _ZenohBus:
         except BaseException:
             self.hub.close()
             raise
-        loop = [e for e in self.hub.locators if "127.0.0.1" in e or "[::1]" in e]
+        # nodes connect to the default loopback listener, not to the extra (observer) ones
+        loop = [e for e in self.hub.locators if ("127.0.0.1" in e or "[::1]" in e)
+                and e not in listen]
         self.endpoint = (loop or self.hub.locators)[0]
 
     def _on_sample(self, sample) -> None:  # zenoh thread: queue only
@@ -455,6 +457,15 @@ class Runtime:
                 log.close()
         self._groups = {label: g for (label, _), g in zip(jobs[1:], groups, strict=True)}
 
+    def node(self, name: str):
+        """The node object ``name`` (``uav3``, ``helper``) of an in-process run, else None."""
+        if isinstance(self.bus, _DirectBus):
+            return self.bus.nodes.get(name)
+        for r in self.runners:
+            if r.name == name:
+                return r.node
+        return None
+
     def node_pid(self, name: str) -> int | None:
         """OS pid of the process hosting node ``name`` (``uav3``, ``helper``) or None."""
         if name in self.processes:
@@ -569,6 +580,10 @@ class Runtime:
             return
         if msg.sender != sender or msg.receiver != receiver:
             self._drop(item.key, "address", len(item.payload))
+            return
+        if cat == "att" and (msg.array.ndim != 3 or msg.array.shape[0] != self.n
+                             or msg.array.shape[2] != self.n):
+            self._drop(item.key, "shape", len(item.payload))
             return
         if msg.round != ep.round:
             self._drop(item.key, "late", len(item.payload))

@@ -1,0 +1,122 @@
+"""`cosim run` end to end through the CLI: every output file, dtype knob, transport-independent
+physics, and user errors (exit 2)."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from cosim import scenario as S
+from cosim.cli import main
+from cosim.policy import Policy
+from cosim.trace import read_metadata, read_trace
+
+SMOKE = str(S.builtin_path("smoke"))
+METRICS = ["travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",
+           "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction",
+           "stale_dl_fraction", "energy_ul_j", "energy_dl_j", "seed"]
+
+
+@pytest.fixture(scope="module")
+def policy_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("policy") / "isha1.pt"
+    Policy.fresh("isha1", 3, seed=3).save(path)
+    return str(path)
+
+
+def _run(tmp_path, name, policy, *extra):
+    out = tmp_path / name
+    rc = main(["run", SMOKE, "--out", str(out), "--episodes", "1", "--policy", policy,
+               "--quiet", *extra])
+    assert rc == 0
+    return out
+
+
+def test_cosim_run_writes_every_output(tmp_path, policy_file, capsys):
+    out = _run(tmp_path, "run", policy_file)
+    err = capsys.readouterr().err
+    assert "sweep block (4 cells) was not expanded" in err
+    for name in ("episodes.csv", "messages.parquet", "energy.csv", "manifest.json", "report.md",
+                 "traces/episode_000.mcap"):
+        assert (out / name).is_file(), name
+    ep = pd.read_csv(out / "episodes.csv")
+    assert len(ep) == 1 and ep.loc[0, "method"] == "isha1" and ep.loc[0, "rounds"] > 10
+    assert ep.loc[0, "transport"] == "zenoh-threads"
+    msgs = pd.read_parquet(out / "messages.parquet")
+    assert len(msgs) == ep.loc[0, "rounds"] * 3 * 2
+    assert set(msgs["direction"]) == {"ul", "dl"} and (msgs["episode"] == 0).all()
+    energy = pd.read_csv(out / "energy.csv")
+    assert len(energy) == 3 * 2
+    assert energy.groupby("direction")["energy_j"].sum()["ul"] == pytest.approx(
+        ep.loc[0, "energy_ul_j"])
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["policy"]["sha256"] and man["scenario"]["method"] == "isha1"
+    assert man["episodes_completed"] == 1 and man["interrupted"] is False
+    assert man["scenario_hash"] == S.load(SMOKE).short_hash()
+    assert man["versions"]["eclipse-zenoh"] and "command" in man
+    assert "| ep |" in (out / "report.md").read_text()
+    tr = read_trace(out / "traces" / "episode_000.mcap", ["/link", "/round"])
+    assert len(tr["/link"]) == len(msgs) and len(tr["/round"]) == ep.loc[0, "rounds"]
+    assert read_metadata(out / "traces" / "episode_000.mcap")["uav-cosim"]["interrupted"] == \
+        "false"
+
+
+def test_int8_messages_shrink_the_payload(tmp_path, policy_file):
+    f32 = pd.read_parquet(_run(tmp_path, "f32", policy_file, "--no-trace") / "messages.parquet")
+    i8 = pd.read_parquet(_run(tmp_path, "i8", policy_file, "--no-trace", "--set",
+                              "message.dtype=int8") / "messages.parquet")
+    bits = {d: (f.groupby("direction")["payload_bits"].unique().to_dict())
+            for d, f in (("f32", f32), ("i8", i8))}
+    assert {k: list(v) for k, v in bits["f32"].items()} == {"dl": [672], "ul": [2016]}
+    assert {k: list(v) for k, v in bits["i8"].items()} == {"dl": [168], "ul": [504]}
+    assert (i8["header_bits"] == 312).all()  # the int8 scale lives in the header
+
+
+def test_transport_does_not_change_the_physics(tmp_path, policy_file):
+    rows = {}
+    for mode, extra in (("direct", ["--transport", "direct"]), ("zenoh", []),
+                        ("processes", ["--processes"])):
+        out = _run(tmp_path, mode, policy_file, "--no-trace", *extra)
+        rows[mode] = pd.read_csv(out / "episodes.csv")
+    for mode in ("zenoh", "processes"):
+        pd.testing.assert_frame_equal(rows[mode][METRICS], rows["direct"][METRICS])
+    assert list(rows["processes"]["transport"]) == ["zenoh-processes"]
+
+
+def test_user_errors_exit_2(tmp_path, policy_file, capsys):
+    out = str(tmp_path / "x")
+    assert main(["run", SMOKE, "--out", out, "--quiet", "--no-sweep"]) == 2
+    assert "--policy" in capsys.readouterr().err  # no shipped policy for isha1 yet
+    assert main(["run", SMOKE, "--out", out, "--policy", policy_file, "--quiet",
+                 "--set", "method=mha3"]) == 2
+    assert "method" in capsys.readouterr().err
+    assert main(["run", SMOKE, "--out", out, "--policy", policy_file, "--quiet",
+                 "--set", "message.dtype=int4"]) == 2
+    assert "message.dtype" in capsys.readouterr().err
+    assert main(["run", SMOKE, "--out", out, "--policy", str(tmp_path / "none.pt"),
+                 "--quiet"]) == 2
+    assert "none.pt" in capsys.readouterr().err
+
+
+def test_ctrl_c_keeps_completed_episodes_and_finishes_the_trace(tmp_path, policy_file):
+    from cosim.run import run_scenario
+    from cosim.runtime import RuntimeOptions
+
+    def interrupt(info):
+        if info.episode == 1 and info.round == 5:
+            raise KeyboardInterrupt
+
+    scn = S.load(SMOKE)
+    with pytest.raises(KeyboardInterrupt):
+        run_scenario(scn, tmp_path, episodes=3, policy_path=policy_file, progress=False,
+                     options=RuntimeOptions(transport="direct"), on_round=interrupt)
+    ep = pd.read_csv(tmp_path / "episodes.csv")
+    assert list(ep["episode"]) == [0]
+    assert set(pd.read_parquet(tmp_path / "messages.parquet")["episode"]) == {0}
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    assert man["interrupted"] is True and man["episodes_completed"] == 1
+    md = read_metadata(tmp_path / "traces" / "episode_001.mcap")["uav-cosim"]
+    assert md["interrupted"] == "true"
+    assert len(read_trace(tmp_path / "traces" / "episode_001.mcap", "/round")["/round"]) == 6

@@ -1,0 +1,362 @@
+"""The co-simulation runtime over real zenoh sessions, real SimPy, real networks (fresh seeded
+policies) and real MCAP files; no mocks. Test links: FixedRateChannel and a per-round schedule."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import struct
+import time
+import zlib
+
+import numpy as np
+import pytest
+import torch
+
+from agents.node import ActorWeights
+from cosim import scenario as S
+from cosim import wire
+from cosim.linkemu import FixedRateChannel, LinkState
+from cosim.policy import Policy
+from cosim.runtime import Runtime, RuntimeOptions
+from cosim.trace import read_trace
+from cosim.transport import (
+    Liveliness,
+    declare_publisher,
+    free_tcp_endpoint,
+    open_client,
+    wait_matching,
+)
+
+SMOKE = S.builtin_path("smoke")
+
+
+def _scn(**overrides) -> S.Scenario:
+    base = S.load(SMOKE).model_dump(mode="json", exclude={"sweep"})
+    return S.from_dict(S.apply_overrides(base, overrides))
+
+
+_POLICIES: dict = {}
+
+
+def _policy(method: str, n: int = 3) -> Policy:
+    if (method, n) not in _POLICIES:
+        _POLICIES[method, n] = Policy.fresh(method, n, seed=7)
+    return _POLICIES[method, n]
+
+
+TRANSPORTS = ["direct", "zenoh"]
+
+
+# ---------------------------------------------------------------------------- the node's actor
+
+
+def test_agent_actor_slice_equals_the_stacked_network():
+    pol = _policy("isha1")
+    obs = torch.randn(3, 4, generator=torch.Generator().manual_seed(1))
+    m = torch.randn(3, pol.agents.msg_dim, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        x = pol.agents.actor_embed(obs)
+        a, _ = pol.agents.act(x, m, deterministic=True)
+    for n in range(3):
+        w = ActorWeights.from_agents(pol.agents, n)
+        np.testing.assert_allclose(w.embed(obs[n].numpy()), x[n].numpy(), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(w.act(x[n].numpy(), m[n].numpy()), a[n].numpy(), atol=1e-6)
+
+
+# ---------------------------------------------------------------------------- hand arithmetic
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_fixed_rate_intervals_ages_and_stale_flags(transport):
+    # ISHA_1, float32, payload+header timed, 10 kbit/s everywhere, caps 0.5 s, T_min 0.1 s.
+    #   UL frame x^n: 39 B header + 63 x 4 B = 291 B = 2328 bit -> tau_UL = 0.2328 s (delivered)
+    #   DL frame m^n: 39 B header + 21 x 4 B = 123 B =  984 bit -> tau_DL = 0.0984 s (delivered)
+    #   interval = max(0.1, 0.2328 + 0.0984) = 0.3312 s; t_k = 0.3312 k
+    #   ages: UL info used at the UL phase end, made at t_k: 0.2328 s; DL: 0.0984 s
+    #   energy: UL 30 dBm = 1 W x 0.2328 s; DL 20 dBm = 0.1 W x 0.0984 s, per transfer
+    scn = _scn(method="isha1")
+    opts = RuntimeOptions(transport=transport)
+    with Runtime(scn, _policy("isha1"), options=opts, channel=FixedRateChannel(10_000)) as rt:
+        res = rt.run_episode(0, max_rounds=4)
+        assert not rt.node("uav0").m_is_zero
+    assert res.rounds == 4
+    for k, rnd in enumerate(res.rounds_log):
+        assert rnd["t_s"] == pytest.approx(0.3312 * k)
+        assert rnd["ul_phase_s"] == pytest.approx(0.2328)
+        assert rnd["dl_phase_s"] == pytest.approx(0.0984)
+        assert rnd["interval_s"] == pytest.approx(0.3312)
+    ul = [r for r in res.records if r["direction"] == "ul"]
+    dl = [r for r in res.records if r["direction"] == "dl"]
+    assert len(ul) == len(dl) == 12
+    for r in ul:
+        assert (r["payload_bits"], r["header_bits"], r["timed_bits"]) == (2016, 312, 2328)
+        assert r["delivered"] and r["age_s"] == pytest.approx(0.2328)
+        assert r["t_deliver_s"] == pytest.approx(r["t_send_s"] + 0.2328)
+    for r in dl:
+        assert (r["payload_bits"], r["header_bits"]) == (672, 312)
+        assert r["delivered"] and r["age_s"] == pytest.approx(0.0984)
+        assert r["t_send_s"] == pytest.approx(0.3312 * r["round"] + 0.2328)
+    assert res.stale_ul_fraction == res.stale_dl_fraction == 0.0
+    np.testing.assert_allclose(res.energy_j[:, 0], 4 * 0.2328)
+    np.testing.assert_allclose(res.energy_j[:, 1], 4 * 0.1 * 0.0984)
+    assert res.mean_interval_s == pytest.approx(0.3312)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_aborted_downlinks_leave_the_zero_message_flagged(transport):
+    # Vanilla at N = 3: m^n has shape (2, 63) -> 41 B header + 504 B = 545 B = 4360 bit,
+    # tau_DL = 0.436 s > DL cap 0.3 s: every DL is aborted at 0.3 s (energy 0.1 W x 0.3 s),
+    # the agents never hold any m^n (zero message, age +inf: null in the trace), stale DL = 1.
+    # Payload-only timing (the paper's): UL 2016 bit -> 0.2016 s; interval 0.2016 + 0.3.
+    scn = _scn(method="vanilla", **{"radio.downlink.max_delay_s": 0.3,
+                                    "radio.timed_bits": "payload"})
+    opts = RuntimeOptions(transport=transport)
+    with Runtime(scn, _policy("vanilla"), options=opts, channel=FixedRateChannel(10_000)) as rt:
+        res = rt.run_episode(0, max_rounds=3)
+        assert rt.node("uav1").m_is_zero
+    for rnd in res.rounds_log:
+        assert rnd["interval_s"] == pytest.approx(0.5016)
+        assert rnd["dl_phase_s"] == pytest.approx(0.3)
+    dl = [r for r in res.records if r["direction"] == "dl"]
+    assert all(not r["delivered"] and r["t_deliver_s"] is None for r in dl)
+    assert all(r["airtime_s"] == 0.3 and r["age_s"] == math.inf for r in dl)
+    assert all((r["payload_bits"], r["timed_bits"]) == (4032, 4032) for r in dl)
+    assert res.stale_dl_fraction == 1.0 and res.stale_ul_fraction == 0.0
+    np.testing.assert_allclose(res.energy_j[:, 1], 3 * 0.1 * 0.3)
+    assert res.lost == {"ul": 0, "dl": 0, "act": 0, "att": 0}  # aborted is not lost
+
+
+class ScheduledChannel:
+    """A test link: the uplink rate of round k is ``ul_rates[k]``; the downlink rate is fixed.
+    Uplink and downlink are told apart by their transmit power."""
+
+    def __init__(self, ul_power_dbm, ul_rates, dl_rate):
+        self.ul_power = ul_power_dbm
+        self.ul_rates = list(ul_rates)
+        self.dl_rate = dl_rate
+        self.calls = 0
+
+    def state(self, positions, power_dbm):
+        n = len(positions)
+        if power_dbm == self.ul_power:
+            rate = self.ul_rates[self.calls]
+            self.calls += 1
+        else:
+            rate = self.dl_rate
+        return LinkState(np.full(n, float(rate)), np.full(n, np.nan), np.full(n, np.nan),
+                         np.ones(n, bool))
+
+
+def test_stale_uplinks_age_from_the_copy_the_helper_holds():
+    # UL rate per round: 10 kbit/s, 1 kbit/s, 1 kbit/s, 10 kbit/s; DL 10 kbit/s (ISHA_1).
+    #   k=0: UL 0.2328 s delivered (x from t=0);            interval 0.2328 + 0.0984 = 0.3312
+    #   k=1: UL 2.328 s > 0.5: aborted at 0.5; helper keeps x(t=0):
+    #        age at t_ul = 0.3312 + 0.5 = 0.8312;           interval 0.5 + 0.0984 = 0.5984
+    #   k=2: aborted again: age = 0.9296 + 0.5 = 1.4296;     interval 0.5984
+    #   k=3: delivered: age 0.2328 (x from t_3 = 1.528)
+    # stale UL = 2 rounds of 4 -> 0.5; aborted UL energy: 1 W x 0.5 s.
+    scn = _scn(method="isha1")
+    chan = ScheduledChannel(scn.radio.uplink.power_dbm, [1e4, 1e3, 1e3, 1e4], 1e4)
+    with Runtime(scn, _policy("isha1"), options=RuntimeOptions(transport="direct"),
+                 channel=chan) as rt:
+        res = rt.run_episode(0, max_rounds=4)
+    intervals = [r["interval_s"] for r in res.rounds_log]
+    np.testing.assert_allclose(intervals, [0.3312, 0.5984, 0.5984, 0.3312])
+    np.testing.assert_allclose([r["t_s"] for r in res.rounds_log], [0, 0.3312, 0.9296, 1.528])
+    for k, (delivered, age, airtime) in enumerate(
+            [(True, 0.2328, 0.2328), (False, 0.8312, 0.5), (False, 1.4296, 0.5),
+             (True, 0.2328, 0.2328)]):
+        recs = [r for r in res.records if r["direction"] == "ul" and r["round"] == k]
+        assert len(recs) == 3
+        for r in recs:
+            assert r["delivered"] is delivered
+            assert r["age_s"] == pytest.approx(age)
+            assert r["airtime_s"] == pytest.approx(airtime)
+    assert res.stale_ul_fraction == 0.5
+    np.testing.assert_allclose(res.energy_j[:, 0], 2 * 0.2328 + 2 * 0.5)
+
+
+# ---------------------------------------------------------------------------- real bytes
+
+
+def test_zenoh_round_trip_carries_the_exact_bytes():
+    scn = _scn(method="isha1")
+    pol = _policy("isha1")
+    listen = free_tcp_endpoint()  # --listen: an extra hub endpoint for outside observers
+    opts = RuntimeOptions(listen=(listen,))
+    with Runtime(scn, pol, options=opts, channel=FixedRateChannel(10_000)) as rt:
+        sent, seen = [], []
+        agent, helper = rt.node("uav2"), rt.node("helper")
+        pub, handle = agent._publish, helper.handle
+        agent._publish = lambda ch, data, uav=None: (sent.append((ch, data)), pub(ch, data, uav))
+        helper.handle = lambda ch, data, key="": (seen.append((ch, key, data)),
+                                                  handle(ch, data, key))
+        # an outside observer on the hub sees both crossings of every uplink
+        assert rt.endpoint != listen
+        obs = open_client(listen)
+        got: list = []
+        sub = obs.declare_subscriber(f"{rt.keys.root}/ul/*/2",
+                                     lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+        time.sleep(0.2)
+        try:
+            res = rt.run_episode(0, max_rounds=3)
+            time.sleep(0.1)
+        finally:
+            sub.undeclare()
+            obs.close()
+    ul_sent = [d for ch, d in sent if ch == "ul"]
+    ul_seen = [d for ch, key, d in seen if ch == "ul" and key.endswith("/ul/rx/2")]
+    assert len(ul_sent) == 3 and ul_seen == ul_sent
+    tx = [d for k, d in got if "/ul/tx/" in k]
+    rx = [d for k, d in got if "/ul/rx/" in k]
+    assert tx == rx == ul_sent
+    for k, data in enumerate(ul_sent):
+        msg = wire.decode(data, expect_kind=wire.Kind.UPLINK, expect_shape=(63,))
+        assert (msg.sender, msg.receiver, msg.round) == (2, wire.HELPER, k)
+    # the transit of every delivered transfer was measured (both crossings)
+    assert all(r["wall_transport_s"] is not None and r["wall_transport_s"] > 0
+               for r in res.records)
+
+
+# ---------------------------------------------------------------------------- hostile input
+
+
+def _nan_frame(kind, sender, receiver, shape, rnd=0):
+    """A frame with a valid header and CRC whose payload is NaN."""
+    ok = wire.encode(np.zeros(shape, np.float32), kind=kind, sender=sender, receiver=receiver,
+                     round=rnd, t_sim_s=0.0)
+    h = wire.header_size(len(shape))
+    payload = np.full(shape, np.nan, np.float32).tobytes()
+    head = bytearray(ok[:h])
+    struct.pack_into("<I", head, 32, zlib.crc32(payload) & 0xFFFFFFFF)
+    return bytes(head) + payload
+
+
+def _garbage(kind, sender, receiver, shape):
+    good = wire.encode(np.ones(shape, np.float32), kind=kind, sender=sender, receiver=receiver,
+                       round=0, t_sim_s=0.0)
+    wrong_version = bytearray(good)
+    wrong_version[4] = 9
+    return [
+        b"\x00garbage",                                   # bad magic
+        good[: len(good) // 2],                            # truncated
+        bytes(wrong_version),                              # wrong version
+        wire.encode(np.ones((5,), np.float32), kind=kind, sender=sender, receiver=receiver,
+                    round=0, t_sim_s=0.0),                 # wrong shape
+        _nan_frame(kind, sender, receiver, shape),         # NaN payload
+    ]
+
+
+def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
+    scn = _scn(method="isha1")
+    pol = _policy("isha1")
+    with Runtime(scn, pol, options=RuntimeOptions(transport="direct")) as rt:
+        clean = rt.run_episode(0, max_rounds=12)
+    K, H, E = wire.Kind, wire.HELPER, wire.EMULATOR
+    with Runtime(scn, pol, options=RuntimeOptions()) as rt:
+        keys = rt.keys
+        plan = {}
+        for n in range(3):
+            plan[keys.ul_tx(n)] = _garbage(K.UPLINK, n, H, (63,))
+            plan[keys.ul_rx(n)] = _garbage(K.UPLINK, n, H, (63,))
+            plan[keys.dl_tx(n)] = _garbage(K.DOWNLINK, H, n, (21,))
+            plan[keys.dl_rx(n)] = _garbage(K.DOWNLINK, H, n, (21,))
+            plan[keys.agent_ctl(n)] = _garbage(K.OBSERVATION, E, n, (4,))
+            plan[keys.act_tx(n)] = _garbage(K.ACTION, n, E, (2,))
+            plan[keys.drop_tx(f"uav{n}")] = [b"{not json", b"\xff\xfe"]
+        plan[keys.helper_ctl] = _garbage(K.UL_END, E, H, (3,))
+        plan[keys.att_tx] = _garbage(K.ATTENTION, H, E, (3, 1, 3))
+        plan[f"{keys.root}/junk/tx/x"] = [b"whatever"]
+        total = sum(len(v) for v in plan.values())
+        attacker = open_client(rt.endpoint)
+        pubs = {k: declare_publisher(attacker, k) for k in plan}
+        for p in pubs.values():
+            assert wait_matching(p, 3.0)
+
+        def on_round(info):
+            if info.round == 2:
+                for k, frames in plan.items():
+                    for f in frames:
+                        pubs[k].put(f)
+                time.sleep(0.3)  # let the nodes report before the next round
+
+        try:
+            res = rt.run_episode(0, max_rounds=12, on_round=on_round,
+                                 trace_path=tmp_path / "t.mcap")
+        finally:
+            attacker.close()
+    assert res.rounds == 12
+    # garbage changed nothing: the same physics as the clean direct run
+    assert res.summary == clean.summary
+    assert [r["interval_s"] for r in res.rounds_log] == [r["interval_s"]
+                                                         for r in clean.rounds_log]
+    assert sum(res.drops.values()) == total
+    by_key = {}
+    for d in res.drop_log:
+        by_key[d["key"]] = by_key.get(d["key"], 0) + 1
+    assert by_key == {k: len(v) for k, v in plan.items()}
+    reasons = set(res.drops)
+    assert {"magic", "truncated", "version", "shape", "nan", "report", "key"} <= reasons
+    assert len(read_trace(tmp_path / "t.mcap", "/drops")["/drops"]) == total
+
+
+def test_killed_agent_process_is_survived_and_its_traffic_counted_lost():
+    scn = _scn(method="isha1")
+    opts = RuntimeOptions(processes=True, node_timeout_s=5.0)
+    with Runtime(scn, _policy("isha1"), options=opts, channel=FixedRateChannel(10_000)) as rt:
+        pid = rt.node_pid("uav1")
+        assert pid is not None
+
+        def on_round(info):
+            if info.round == 2:
+                os.kill(pid, signal.SIGKILL)
+                with Liveliness(rt.bus.hub.session, rt.keys.keys) as live:
+                    assert live.wait_gone("uav1", 5.0)
+
+        t0 = time.perf_counter()
+        res = rt.run_episode(0, max_rounds=10, on_round=on_round)
+        wall = time.perf_counter() - t0
+        again = rt.run_episode(1, max_rounds=3)  # the run goes on without it
+    assert res.rounds == 10 and wall < 5.0  # no deadline was waited out: it is known dead
+    ul1 = [r["round"] for r in res.records if r["direction"] == "ul" and r["uav"] == 1]
+    assert ul1 == [0, 1, 2]
+    assert res.lost["ul"] == 7 and res.lost["act"] == 0
+    # the helper still sends to UAV 1 (it cannot know), and UAV 1's held x goes stale
+    assert len([r for r in res.records if r["direction"] == "dl" and r["uav"] == 1]) == 10
+    assert res.stale_ul_fraction == pytest.approx(7 / 30)
+    assert again.rounds == 3 and again.lost["ul"] == 3
+
+
+# ---------------------------------------------------------------------------- the trace
+
+
+def test_mcap_reads_back_and_every_link_record_obeys_the_timing_rule(tmp_path):
+    # low powers: far UAVs miss the caps; real UMi-AV channel
+    scn = _scn(method="isha1", **{"radio.uplink.max_delay_s": 0.05,
+                                  "radio.downlink.power_dbm": 10})
+    path = tmp_path / "episode.mcap"
+    with Runtime(scn, _policy("isha1")) as rt:
+        res = rt.run_episode(0, trace_path=path, max_rounds=20)
+    tr = read_trace(path)
+    assert {"/link", "/round", "/uav/poses", "/uav/state", "/helper/attention", "/drops"} <= \
+        set(tr)
+    links = [m for _, m in tr["/link"]]
+    assert len(links) == len(res.records) == 20 * 3 * 2
+    assert len(tr["/round"]) == 20 and len(tr["/helper/attention"]) == 20
+    assert len(tr["/uav/poses"]) == 21 and tr["/drops"] == []
+    delivered = 0
+    for r in links:
+        tau = r["timed_bits"] / r["rate_bps"]
+        assert r["delivered"] == (tau <= r["max_delay_s"])
+        if r["delivered"]:
+            delivered += 1
+            assert math.isclose(r["airtime_s"], tau, rel_tol=1e-12)
+            assert math.isclose(r["t_deliver_s"], r["t_send_s"] + tau, rel_tol=1e-9)
+        else:
+            assert r["airtime_s"] == r["max_delay_s"] and r["t_deliver_s"] is None
+    assert 0 < delivered < len(links)  # both outcomes occur
+    scores = np.array(tr["/helper/attention"][0][1]["scores"], dtype=float)
+    assert scores.shape == (3, 1, 3)
+    np.testing.assert_allclose(scores.sum(-1), 1.0, atol=1e-6)
