@@ -87,6 +87,93 @@ def cmd_table(args) -> int:
     return table.run(args)
 
 
+# ---------------------------------------------------------------------------- train
+def cmd_train(args) -> int:
+    from . import train as train_mod
+
+    scn = _load_scenario(args.scenario, args.set)
+    method = _check_method(args.method, scn)
+    summary = train_mod.train(
+        scn, method, args.out, episodes=args.episodes, seed=args.seed, resume=args.resume,
+        threads=args.threads, command=["cosim", *sys.argv[1:]],
+    )
+    Console(stderr=True).print(
+        f"[green]done[/green]: {summary['episodes']} episodes, {summary['updates']} updates, "
+        f"{summary['wall_s']:.0f} s; policy in {os.path.join(args.out, train_mod.POLICY)}",
+        highlight=False, soft_wrap=True,
+    )
+    return 0
+
+
+# ---------------------------------------------------------------------------- evaluate
+def cmd_evaluate(args) -> int:
+    from . import evaluate as eval_mod
+    from .train import set_threads
+
+    scn = _load_scenario(args.scenario, args.set)
+    method = _check_method(args.method, scn)
+    set_threads(args.threads)
+    result = eval_mod.evaluate(
+        scn, method, policy_path=args.policy, episodes=args.episodes, seed=args.seed
+    )
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    table = Table(title=f"{method} on {scn.name!r}: perfect channel, {result['episodes']} "
+                        "held-out starts, deterministic actions")
+    table.add_column("metric", style="bold")
+    table.add_column("value", justify="right")
+    table.add_row("arrived fraction", f"{result['arrived_fraction']:.3f}")
+    table.add_row("collision risk", f"{result['collision_risk']:.4f}")
+    table.add_row("collision events", f"{result['collision_events']}")
+    table.add_row("travel time, mean over UAVs (s)", f"{result['travel_time_mean_s']:.2f}")
+    table.add_row("travel time, max over UAVs (s)", f"{result['travel_time_max_s']:.2f}")
+    Console().print(table)
+    return 0
+
+
+def _check_method(method: str, scn: scn_mod.Scenario) -> str:
+    if not scn_mod.METHOD_PATTERN.match(method):
+        raise UsageError(f"--method: must be vanilla, mhaK or ishaK (e.g. mha3), got {method!r}")
+    if method.startswith("isha") and int(method[4:]) > scn.world.num_uavs - 1:
+        raise UsageError(
+            f"--method: {method} needs K <= world.num_uavs - 1 = {scn.world.num_uavs - 1}"
+        )
+    return method
+
+
+def _add_train_parsers(sub) -> None:
+    p = sub.add_parser("train", help="train a method with multi-agent SAC (perfect channel)")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
+    p.add_argument("--method", required=True, metavar="M", help="vanilla, mhaK or ishaK")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--episodes", type=int, default=None, metavar="E",
+                   help="total episodes (default: training.episodes)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="seed (default: the scenario's seed)")
+    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
+    p.add_argument("--threads", type=int, default=None, metavar="T",
+                   help="torch threads (default: training.threads; 0 = all cores)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a dotted scenario key (repeatable)")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="evaluate a policy under a perfect channel")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
+    p.add_argument("--method", required=True, metavar="M", help="vanilla, mhaK or ishaK")
+    p.add_argument("--policy", default=None, metavar="PATH",
+                   help="policy file (default: the shipped policy of the method)")
+    p.add_argument("--episodes", type=int, default=None, metavar="K",
+                   help="held-out start configurations (default: evaluation.episodes)")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="seed of the held-out starts (default: the scenario's seed)")
+    p.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (1)")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a dotted scenario key (repeatable)")
+    p.set_defaults(func=cmd_evaluate)
+
+
 # ---------------------------------------------------------------------------- run
 def cmd_run(args) -> int:
     from . import run as run_mod
@@ -156,6 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_table)
     _add_run_parser(sub)
+
+    _add_train_parsers(sub)
     return parser
 
 

@@ -21,6 +21,19 @@ from helper import HelperBank
 from .atomic import write_bytes_atomic
 
 FORMAT = "uav-cosim-policy/1"
+_ACTOR_PREFIX = "policy."  # SACAgents.policy: the actor's encoder and head
+_HELPER_ACTOR_PREFIX = "fns.policy."  # HelperBank.fns["policy"]: the actor's message module
+
+
+def _load_subset(module: torch.nn.Module, state: dict[str, Any], prefix: str, source: str) -> None:
+    """Load an execution-only subset: every key under ``prefix`` must be there, no other."""
+    expected = {k for k in module.state_dict() if k.startswith(prefix)}
+    got = set(state)
+    if got != expected:
+        missing, extra = sorted(expected - got), sorted(got - expected)
+        raise ValueError(f"{source}: execution-only policy does not match the model "
+                         f"(missing {missing[:3]}, unexpected {extra[:3]})")
+    module.load_state_dict(state, strict=False)
 
 
 @dataclass
@@ -46,7 +59,22 @@ class Policy:
             agents = SACAgents(num_uavs, helper.message_dim)
         return cls(method, agents, helper, dict(helper_options), {"trained": False})
 
-    def to_state(self) -> dict[str, Any]:
+    def to_state(self, execution_only: bool = False) -> dict[str, Any]:
+        """Plain data. ``execution_only`` keeps what a UAV and the helper need to fly: the
+        actor (``agents.policy.*``) and the helper's ``"policy"`` message module; the critics,
+        V and target V (three quarters of the weights) are left out. Such a file loads with
+        :meth:`load` like a full one; its critics are then freshly initialised and
+        ``meta["execution_only"]`` is True."""
+        # a policy loaded from an execution-only file has no trained critics to write
+        execution_only = execution_only or bool(self.meta.get("execution_only"))
+        agents = self.agents.state_dict()
+        helper = self.helper.state_dict()
+        if execution_only:
+            agents = {k: v for k, v in agents.items() if k.startswith(_ACTOR_PREFIX)}
+            helper = {k: v for k, v in helper.items() if k.startswith(_HELPER_ACTOR_PREFIX)}
+        meta = dict(self.meta)
+        if execution_only:
+            meta["execution_only"] = True
         return {
             "format": FORMAT,
             "method": self.method,
@@ -56,9 +84,9 @@ class Policy:
             "embed_dim": self.agents.embed_dim,
             "hidden": self.agents.hidden,
             "helper_options": dict(self.helper_options),
-            "agents": self.agents.state_dict(),
-            "helper": self.helper.state_dict(),
-            "meta": dict(self.meta),
+            "agents": agents,
+            "helper": helper,
+            "meta": meta,
         }
 
     @classmethod
@@ -73,13 +101,19 @@ class Policy:
             n, helper.message_dim, int(state["obs_dim"]), int(state["act_dim"]),
             int(state["embed_dim"]), int(state["hidden"]),
         )
-        agents.load_state_dict(state["agents"])
-        helper.load_state_dict(state["helper"])
-        return cls(method, agents, helper, options, dict(state.get("meta", {})))
+        meta = dict(state.get("meta", {}))
+        if meta.get("execution_only"):
+            _load_subset(agents, state["agents"], _ACTOR_PREFIX, source)
+            _load_subset(helper, state["helper"], _HELPER_ACTOR_PREFIX, source)
+        else:
+            agents.load_state_dict(state["agents"])
+            helper.load_state_dict(state["helper"])
+        return cls(method, agents, helper, options, meta)
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, execution_only: bool = False) -> None:
+        """Write atomically; ``execution_only``: see :meth:`to_state`."""
         buf = io.BytesIO()
-        torch.save(self.to_state(), buf)
+        torch.save(self.to_state(execution_only), buf)
         write_bytes_atomic(Path(path), buf.getvalue())
 
     @classmethod

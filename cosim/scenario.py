@@ -163,10 +163,17 @@ class TrainingConfig(_Section):
     tau: Annotated[float, Field(gt=0, le=1)] = Field(0.005, description="Polyak rate")
     lr: Positive = Field(3e-4, description="Adam learning rate")
     entropy: float | Literal["auto"] = Field("auto", description="SAC lambda, or auto-tuned")
+    entropy_init: Positive = Field(1.0, description="initial lambda when entropy is auto")
+    entropy_lr: Positive | None = Field(
+        None, description="Adam learning rate of log(lambda) when auto; None = lr"
+    )
     updates_per_step: Annotated[int, Field(ge=1)] = Field(1, description="updates per env step")
     warmup_steps: Annotated[int, Field(ge=0)] = Field(1000, description="random-action steps")
     checkpoint_every: Annotated[int, Field(ge=1)] = Field(50, description="episodes per checkpoint")
     beta: Positive | None = Field(None, description="attention temperature; None = sqrt(63)")
+    threads: Annotated[int, Field(ge=0, le=1024)] = Field(
+        0, description="torch threads for training (0: every core this process may use)"
+    )
 
 
 class EvaluationConfig(_Section):

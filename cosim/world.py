@@ -736,3 +736,32 @@ class World:
     def summary(self) -> dict[str, float | int]:
         """``summarize(self.metrics())``."""
         return summarize(self.metrics())
+
+    # ------------------------------------------------------------------ checkpoints
+    _STATE_TENSORS = ("position", "velocity", "wind_mps", "arrived", "arrival_time_s", "time_s",
+                      "done", "_contact")
+    _METRIC_TENSORS = ("rounds", "risk_samples", "risk_hits", "collision_events",
+                       "collision_events_per_uav")
+
+    def state_dict(self) -> dict[str, Any]:
+        """The dynamic state (plain tensors and flags) for checkpoints; the generator is not
+        included (its owner saves it and passes it back to :meth:`step`)."""
+        state: dict[str, Any] = {n: getattr(self, n).clone() for n in self._STATE_TENSORS}
+        state["metrics"] = {n: getattr(self._metrics, n).clone() for n in self._METRIC_TENSORS}
+        state["any_contact"] = bool(self._any_contact)
+        state["was_reset"] = bool(self._was_reset)
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned (same ``n_envs`` and ``num_uavs``)."""
+        for n in self._STATE_TENSORS:
+            cur = getattr(self, n)
+            value = torch.as_tensor(state[n])
+            if value.shape != cur.shape:
+                raise ValueError(f"world state {n!r}: shape {tuple(value.shape)}, expected "
+                                 f"{tuple(cur.shape)}")
+            setattr(self, n, value.to(dtype=cur.dtype, device=cur.device).clone())
+        for n in self._METRIC_TENSORS:
+            getattr(self._metrics, n).copy_(torch.as_tensor(state["metrics"][n]))
+        self._any_contact = bool(state["any_contact"])
+        self._was_reset = bool(state["was_reset"])

@@ -1,0 +1,147 @@
+"""Joint replay buffer: one entry holds the transition of *all* N agents of one environment.
+
+The helper's messages couple the agents (agent n's critic reads a message computed from every
+agent's embedding), so a sample must contain the whole team at one instant: the buffer stores
+joint transitions, preallocated as ``(capacity, N, ...)`` tensors and filled as a ring.
+
+Fields of one entry (all ``(N, ...)``):
+
+* ``obs``, ``next_obs`` ``(N, obs_dim)``, ``act`` ``(N, act_dim)``, ``rew`` ``(N,)``;
+* ``active`` ``(N,)`` bool: the agent was flying at the start of the transition (a landed agent
+  is still in the entry, because the others' messages read its embedding, but it is masked out
+  of every loss);
+* ``arrived`` ``(N,)`` bool: the agent reached the destination during the transition (the
+  learner bootstraps it from the absorbing goal state instead of the target V).
+
+``sample`` draws indices with the caller's ``torch.Generator`` and gathers with
+``index_select``; nothing in ``add`` or ``sample`` reads a tensor value on the host (the fill
+level is a Python int known from the shapes). ``state_dict`` returns the filled part as plain
+tensors (for checkpoints that load with ``weights_only=True``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = ["Batch", "ReplayBuffer"]
+
+_FIELDS = ("obs", "act", "rew", "next_obs", "active", "arrived")
+
+
+class Batch(NamedTuple):
+    """A minibatch of joint transitions, each field ``(B, N, ...)``."""
+
+    obs: Tensor
+    act: Tensor
+    rew: Tensor
+    next_obs: Tensor
+    active: Tensor
+    arrived: Tensor
+
+
+class ReplayBuffer:
+    """Ring buffer of joint transitions, preallocated (see module docstring)."""
+
+    def __init__(
+        self,
+        capacity: int,
+        n_agents: int,
+        obs_dim: int,
+        act_dim: int,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ):
+        if capacity < 1 or n_agents < 1 or obs_dim < 1 or act_dim < 1:
+            raise ValueError(
+                f"ReplayBuffer needs positive sizes, got capacity={capacity}, n_agents={n_agents}, "
+                f"obs_dim={obs_dim}, act_dim={act_dim}"
+            )
+        self.capacity = int(capacity)
+        self.n_agents, self.obs_dim, self.act_dim = int(n_agents), int(obs_dim), int(act_dim)
+        c, n = self.capacity, self.n_agents
+        f = dict(dtype=dtype, device=device)
+        b = dict(dtype=torch.bool, device=device)
+        self.obs = torch.zeros(c, n, obs_dim, **f)
+        self.act = torch.zeros(c, n, act_dim, **f)
+        self.rew = torch.zeros(c, n, **f)
+        self.next_obs = torch.zeros(c, n, obs_dim, **f)
+        self.active = torch.zeros(c, n, **b)
+        self.arrived = torch.zeros(c, n, **b)
+        self.pos = 0  # next write index
+        self.size = 0  # filled entries
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(
+        self,
+        obs: Tensor,
+        act: Tensor,
+        rew: Tensor,
+        next_obs: Tensor,
+        active: Tensor,
+        arrived: Tensor,
+    ) -> None:
+        """Append K joint transitions (each argument ``(K, N, ...)``), overwriting the oldest."""
+        k = int(obs.shape[0])
+        if k == 0:
+            return
+        if k > self.capacity:  # keep the newest capacity entries
+            obs, act, rew, next_obs, active, arrived = (
+                t[-self.capacity :] for t in (obs, act, rew, next_obs, active, arrived)
+            )
+            k = self.capacity
+        end = self.pos + k
+        values = (obs, act, rew, next_obs, active, arrived)
+        if end <= self.capacity:
+            self._write(slice(self.pos, end), *values)
+        else:
+            first = self.capacity - self.pos
+            self._write(slice(self.pos, self.capacity), *(t[:first] for t in values))
+            self._write(slice(0, k - first), *(t[first:] for t in values))
+        self.pos = end % self.capacity
+        self.size = min(self.size + k, self.capacity)
+
+    def _write(self, sl: slice, *values: Tensor) -> None:
+        for name, value in zip(_FIELDS, values, strict=True):
+            getattr(self, name)[sl] = value
+
+    def sample(self, batch_size: int, generator: torch.Generator | None = None) -> Batch:
+        """``batch_size`` entries drawn uniformly with replacement."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        idx = torch.randint(
+            self.size, (batch_size,), generator=generator, device=self.obs.device
+        )
+        return Batch(*(torch.index_select(getattr(self, name), 0, idx) for name in _FIELDS))
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Plain data: the filled entries (in storage order) and the ring position."""
+        state: dict[str, Any] = {
+            "capacity": self.capacity,
+            "pos": self.pos,
+            "size": self.size,
+        }
+        for name in _FIELDS:
+            state[name] = getattr(self, name)[: self.size].clone()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if int(state["capacity"]) != self.capacity:
+            raise ValueError(
+                f"replay buffer capacity mismatch: checkpoint {state['capacity']}, "
+                f"scenario {self.capacity}"
+            )
+        size = int(state["size"])
+        for name in _FIELDS:
+            value = state[name]
+            target = getattr(self, name)
+            if tuple(value.shape[1:]) != tuple(target.shape[1:]) or value.shape[0] != size:
+                raise ValueError(f"replay buffer field {name!r} has shape {tuple(value.shape)}")
+            target.zero_()
+            target[:size] = value
+        self.size, self.pos = size, int(state["pos"])

@@ -1,0 +1,190 @@
+"""Several message modules of one :class:`~helper.messages.HelperBank` evaluated in one pass,
+in the learner's agent-major layout.
+
+A SAC update needs the helper's messages for several network kinds at once (the policy and V
+messages of the sampled states, the Q1/Q2 messages of the stored and of the re-sampled actions).
+:class:`StackedMessages` computes them in one batched pass over S "slots": slot ``s`` runs the
+module of ``kinds[s]`` on its embeddings. The weights of the slots' modules are stacked on the
+fly (``torch.stack`` of the bank's own parameters, so gradients flow back to them and the bank
+stays the one owner of the weights).
+
+Layout. Embeddings come in and messages go out *agent-major*, as the stacked networks of
+:mod:`agents.networks` produce and consume them: ``x`` is ``(S*N, B, D)`` (rows ``s*N + n``:
+slot s, agent n; B samples), the result ``(S*N, B, message_dim)``. Inside, every tensor keeps
+the sample axis innermost (``(S, D, N, B)``), so the per-sample work over the N agents (dot
+products, softmax, weighted sums) runs as wide elementwise operations instead of thousands of
+tiny matrix products, and the Q/K/V and output maps are single large matrix products.
+
+Same functions as :mod:`helper.messages`, computed in a different order (``tests/test_sac.py``
+checks slot by slot that the outputs equal ``bank(kind, x)`` to float32 rounding):
+
+* the normalization after each Q/K/V map (layer norm without parameters) is computed with the
+  centering folded into the map's weights (``W - mean_out(W)``; a linear map followed by
+  centering is the centred linear map), then divided by the root mean square;
+* ISHA applies each iteration's output map to the values before the weighted sum
+  (``act((sum_m alpha v_m) W_c) = act(sum_m alpha (v_m W_c))``, a third of the work with 21
+  outputs instead of 63), and tanh as ``2 sigmoid(2x) - 1`` (the same function; torch's CPU tanh
+  is several times slower than its sigmoid).
+
+``frozen[s] = True`` stacks that slot's weights detached: the slot's output still carries
+gradients to its input but none to the module's weights (the learner's critics evaluated at
+re-sampled actions in the policy loss, where only the actor may learn).
+
+    msg = StackedMessages(bank)
+    m = msg(("policy", "v"), x, (False, False))   # x (2*N, B, D) -> m (2*N, B, message_dim)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+from helper.messages import ISHA, MHA, HelperBank, Vanilla
+
+__all__ = ["StackedMessages"]
+
+_EPS = 1e-5  # helper.attention.normalize
+
+
+def _stack(params: Sequence[Tensor], frozen: Sequence[bool]) -> Tensor:
+    parts = [p.detach() if f else p for p, f in zip(params, frozen, strict=True)]
+    return parts[0].unsqueeze(0) if len(parts) == 1 else torch.stack(parts)
+
+
+def _fast_tanh(x: Tensor) -> Tensor:
+    return torch.sigmoid(2.0 * x) * 2.0 - 1.0
+
+
+def _project_normalized(w: Tensor, x_t: Tensor, n_maps: int, d: int) -> Tensor:
+    """Normalized linear maps: ``w`` ``(S, D_in, n_maps, D)``, ``x_t`` ``(S, D_in, R)`` ->
+    ``(S, n_maps, D, R)``, each column layer-normalized over D (no parameters)."""
+    w_c = w - w.mean(dim=-1, keepdim=True)  # centering folded into the map
+    s = w.shape[0]
+    y = torch.bmm(w_c.reshape(s, w.shape[1], n_maps * d).transpose(1, 2), x_t)
+    y = y.view(s, n_maps, d, -1)
+    return y * torch.rsqrt(y.square().mean(dim=2, keepdim=True) + _EPS)
+
+
+def _relevance(q: Tensor, k: Tensor, n: int) -> Tensor:
+    """``rho[..., i, j, b] = sum_d q[..., d, i, b] k[..., d, j, b]`` for ``q, k`` ``(..., D, N, B)``
+    -> ``(..., N, N, B)`` (one wide product per key agent j)."""
+    return torch.stack([(q * k[..., j : j + 1, :]).sum(dim=-3) for j in range(n)], dim=-2)
+
+
+def _weighted_sum(alpha: Tensor, v: Tensor, n: int) -> Tensor:
+    """``y[..., d, i, b] = sum_j alpha[..., i, j, b] v[..., d, j, b]``: ``alpha (..., N, N, B)``,
+    ``v (..., D, N, B)`` -> ``(..., D, N, B)``."""
+    y = alpha[..., 0, :].unsqueeze(-3) * v[..., 0:1, :]
+    for j in range(1, n):
+        y = y + alpha[..., j, :].unsqueeze(-3) * v[..., j : j + 1, :]
+    return y
+
+
+class StackedMessages:
+    """Callable ``(kinds, x, frozen=None) -> m`` over a :class:`HelperBank` (module docstring).
+
+    Not an ``nn.Module``: it owns no parameters (the bank does)."""
+
+    def __init__(self, bank: HelperBank):
+        self.bank = bank
+        first = bank[bank.kinds[0]]
+        self.message_dim = bank.message_dim
+        self.n_agents = bank.n_agents
+        self.embed_dim = bank.embed_dim
+        if isinstance(first, Vanilla):
+            self._kind = "vanilla"
+            n = self.n_agents
+            j = torch.arange(n - 1)
+            self._others = (j[None, :] + (j[None, :] >= torch.arange(n)[:, None])).flatten()
+        elif isinstance(first, MHA):
+            self._kind = "mha"
+        elif isinstance(first, ISHA):
+            self._kind = "isha"
+        else:  # pragma: no cover - the bank only builds the three
+            raise TypeError(f"unsupported message module {type(first).__name__}")
+        self._masks: dict[tuple[int, torch.device], Tensor] = {}
+
+    def __call__(
+        self, kinds: Sequence[str], x: Tensor, frozen: Sequence[bool] | None = None
+    ) -> Tensor:
+        kinds = tuple(kinds)
+        frozen = tuple(frozen) if frozen is not None else (False,) * len(kinds)
+        s, n, d = len(kinds), self.n_agents, self.embed_dim
+        if x.dim() != 3 or x.shape[0] != s * n or x.shape[2] != d or len(frozen) != s:
+            raise ValueError(
+                f"expected agent-major x of shape (S*N={s}*{n}, B, {d}) and {s} frozen flags, "
+                f"got x {tuple(x.shape)} and {len(frozen)} flags"
+            )
+        mods = [self.bank[k] for k in kinds]
+        if self._kind == "vanilla":
+            return self._vanilla(x, s)
+        if self._kind == "mha":
+            return self._mha(mods, x, frozen)
+        return self._isha(mods, x, frozen)
+
+    def _self_mask(self, n: int, device: torch.device) -> Tensor:
+        key = (n, device)
+        if key not in self._masks:
+            self._masks[key] = torch.eye(n, dtype=torch.bool, device=device).unsqueeze(-1)
+        return self._masks[key]  # (N, N, 1): broadcast over the sample axis
+
+    # ------------------------------------------------------------------ Vanilla
+    def _vanilla(self, x: Tensor, s: int) -> Tensor:
+        n, d = self.n_agents, self.embed_dim
+        b = x.shape[1]
+        others = self._others.to(x.device)
+        m = torch.index_select(x.view(s, n, b, d), 1, others).view(s, n, n - 1, b, d)
+        return m.permute(0, 1, 3, 2, 4).reshape(s * n, b, (n - 1) * d)
+
+    # ------------------------------------------------------------------ MHA
+    def _mha(self, mods: list[MHA], x: Tensor, frozen: Sequence[bool]) -> Tensor:
+        first = mods[0]
+        s, n, d, h = len(mods), self.n_agents, first.embed_dim, first.n_heads
+        b = x.shape[1]
+        w = _stack([m.w_qkv for m in mods], frozen)  # (S, D, 3, H, D)
+        x_t = x.view(s, n * b, d).transpose(1, 2)  # (S, D, N*B)
+        y = _project_normalized(w.view(s, d, 3 * h, d), x_t, 3 * h, d)  # (S, 3H, D, N*B)
+        y = y.view(s, 3, h, d, n, b)
+        q, k, v = y.unbind(1)  # each (S, H, D, N, B)
+        rho = _relevance(q, k, n)  # (S, H, N, N, B)
+        logits = (rho / first.beta).masked_fill(self._self_mask(n, x.device), float("-inf"))
+        alpha = torch.softmax(logits, dim=-2)
+        yh = _weighted_sum(alpha, v, n)  # (S, H, D, N, B)
+        w_out = _stack([m.w_out for m in mods], frozen)  # (S, D or H*D, D)
+        if first.combine == "mean":
+            yc = yh.mean(dim=1).reshape(s, d, n * b)
+        else:
+            yc = yh.reshape(s, h * d, n * b)
+        out = torch.bmm(w_out.transpose(1, 2), yc)  # (S, D, N*B)
+        return out.view(s, d, n, b).permute(0, 2, 3, 1).reshape(s * n, b, d)
+
+    # ------------------------------------------------------------------ ISHA
+    def _isha(self, mods: list[ISHA], x: Tensor, frozen: Sequence[bool]) -> Tensor:
+        first = mods[0]
+        s, n, d = len(mods), self.n_agents, first.embed_dim
+        k_it, sub = first.n_iter, first.sub_dim
+        b = x.shape[1]
+        w = _stack([m.w_qkv for m in mods], frozen)  # (S, D, 3, D)
+        x_t = x.view(s, n * b, d).transpose(1, 2)  # (S, D, N*B)
+        y = _project_normalized(w, x_t, 3, d).view(s, 3, d, n, b)
+        q, k, v = y.unbind(1)  # each (S, D, N, B)
+        rho = _relevance(q, k, n)  # (S, N, N, B)
+        # Algorithm 1 along the key axis (-2): self eliminated first, then each argmax
+        logits = (rho / first.beta).masked_fill(self._self_mask(n, x.device), float("-inf"))
+        # the output maps applied to the values first: u[s, c*sub + j, m*B + b]
+        w_out = _stack([m.w_out for m in mods], frozen)  # (S, K, D, sub)
+        u = torch.bmm(w_out.permute(0, 1, 3, 2).reshape(s, k_it * sub, d), v.reshape(s, d, -1))
+        u = u.view(s, k_it, sub, n, b)
+        outs = []
+        for c in range(k_it):
+            alpha = torch.softmax(logits, dim=-2)  # (S, N, N, B)
+            outs.append(_weighted_sum(alpha, u[:, c], n))  # (S, sub, N, B)
+            if c + 1 < k_it:
+                top = logits.detach().argmax(dim=-2, keepdim=True)
+                logits = logits.scatter(-2, top, float("-inf"))
+        z = _fast_tanh(torch.stack(outs, dim=1)) if first.activation == "tanh" else torch.relu(
+            torch.stack(outs, dim=1)
+        )  # (S, K, sub, N, B)
+        return z.permute(0, 3, 4, 1, 2).reshape(s * n, b, k_it * sub)

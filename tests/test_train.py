@@ -1,0 +1,170 @@
+"""The training driver and `cosim train` / `cosim evaluate`: a smoke run that learns something,
+checkpoints and exact resume, determinism, the policy file, and user errors (exit 2)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from cosim import scenario as scn_mod
+from cosim.evaluate import JSON_KEYS, evaluate_policy
+from cosim.policy import Policy
+from cosim.train import CHECKPOINT, LOG, MANIFEST, POLICY, Trainer, train
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "scenarios" / "smoke.yaml"
+# a few hundred updates in a few seconds: 4 envs x 50 steps per episode, batch 64
+FAST = [
+    "world.horizon_s=5", "training.n_envs=4", "training.batch_size=64",
+    "training.warmup_steps=100", "training.checkpoint_every=4", "training.lr=1e-3",
+    "training.buffer_size=5000",
+]
+
+
+def _scn(*extra: str) -> scn_mod.Scenario:
+    return scn_mod.load(SMOKE, FAST + list(extra))
+
+
+def _rows(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path / LOG).drop(columns=["wall_s"])
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    summary = train(_scn(), "isha1", out, episodes=16, seed=0, threads=1, progress=False,
+                    command=["test"])
+    return out, summary
+
+
+def test_smoke_run_learns_and_writes_everything(smoke_run):
+    out, summary = smoke_run
+    assert summary["episodes"] == 16 and summary["updates"] > 150
+    for name in (CHECKPOINT, POLICY, LOG, MANIFEST, "curve.png"):
+        assert (out / name).exists(), name
+    log = pd.read_csv(out / LOG)
+    assert list(log["episode"]) == list(range(1, 17))
+    trained = log.dropna(subset=["q_loss"])
+    for key in ("q_loss", "v_loss", "pi_loss", "entropy", "alpha"):
+        assert trained[key].map(math.isfinite).all(), key
+    q = trained["q_loss"].to_list()
+    assert q[-1] < q[0]  # the critic loss decreases from its random start
+    manifest = json.loads((out / MANIFEST).read_text())
+    for key in ("scenario_hash", "seed", "versions", "git_revision", "command"):
+        assert key in manifest
+    assert manifest["versions"]["torch"] and manifest["command"] == ["test"]
+    ckpt = torch.load(out / CHECKPOINT, weights_only=True)  # plain data only
+    assert ckpt["episode"] == 16
+
+
+def test_policy_file_acts_like_the_trained_networks(smoke_run, tmp_path):
+    out, _ = smoke_run
+    ckpt = torch.load(out / CHECKPOINT, weights_only=True)
+    full = Policy.from_state(ckpt["policy"])
+    small = Policy.load(out / POLICY)
+    assert small.meta["execution_only"] and (out / POLICY).stat().st_size < 0.5 * (
+        out / CHECKPOINT).stat().st_size
+    small.save(tmp_path / "again.pt")
+    again = Policy.load(tmp_path / "again.pt")
+    obs = torch.randn(5, 3, 4)
+    acts = []
+    for p in (full, small, again):
+        x = p.agents.actor_embed(obs)
+        a, _ = p.agents.act(x, p.helper("policy", x)[0], deterministic=True)
+        acts.append(a)
+    assert torch.equal(acts[0], acts[1]) and torch.equal(acts[1], acts[2])
+
+
+def test_same_seed_same_episodes(smoke_run, tmp_path):
+    out, _ = smoke_run
+    train(_scn(), "isha1", tmp_path, episodes=8, seed=0, threads=1, progress=False)
+    pd.testing.assert_frame_equal(_rows(tmp_path), _rows(out).iloc[:8])
+
+
+def test_resume_after_interruption_is_exact(smoke_run, tmp_path):
+    out, _ = smoke_run
+    scn = _scn()
+    tr = Trainer(scn, "isha1", tmp_path, seed=0, threads=1)
+    steps = {"n": 0}
+
+    def stop_mid_episode(t):
+        steps["n"] += 1
+        if steps["n"] == 130:  # in the third round of episodes, after updates began
+            t.request_stop()
+
+    tr.on_step = stop_mid_episode
+    with pytest.raises(KeyboardInterrupt):
+        tr.run(16, progress=False)
+    interrupted_at = tr.episode
+    assert 0 < interrupted_at < 16
+    summary = train(scn, "isha1", tmp_path, episodes=16, seed=0, resume=True, threads=1,
+                    progress=False)
+    assert summary["episodes"] == 16
+    pd.testing.assert_frame_equal(_rows(tmp_path), _rows(out))
+    a = torch.load(tmp_path / CHECKPOINT, weights_only=True)["policy"]["agents"]
+    b = torch.load(out / CHECKPOINT, weights_only=True)["policy"]["agents"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_existing_checkpoint_needs_resume_and_must_match(smoke_run, tmp_path):
+    out, _ = smoke_run
+    with pytest.raises(ValueError, match="--resume"):
+        train(_scn(), "isha1", out, episodes=20, threads=1, progress=False)
+    with pytest.raises(ValueError, match="--seed"):
+        train(_scn(), "isha1", out, episodes=20, seed=5, resume=True, threads=1, progress=False)
+    with pytest.raises(ValueError, match="configuration hash"):
+        train(_scn("training.gamma=0.9"), "isha1", out, episodes=20, resume=True, threads=1,
+              progress=False)
+    with pytest.raises(ValueError, match="no checkpoint"):
+        train(_scn(), "isha1", tmp_path, episodes=20, resume=True, threads=1, progress=False)
+
+
+def test_evaluate_policy_metrics(smoke_run):
+    out, _ = smoke_run
+    result = evaluate_policy(_scn(), Policy.load(out / POLICY), episodes=3)
+    assert tuple(result) == JSON_KEYS and result["episodes"] == 3
+    assert 0.0 <= result["arrived_fraction"] <= 1.0
+
+
+# ------------------------------------------------------------------ the CLI
+def cosim(*args):
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True,
+                          text=True, cwd=ROOT)
+
+
+def test_cli_evaluate_json_and_user_errors(smoke_run, tmp_path, capsys):
+    out, _ = smoke_run
+    sets = [x for s in FAST for x in ("--set", s)]
+    res = cosim("evaluate", str(SMOKE), "--method", "isha1", "--policy", str(out / POLICY),
+                "--episodes", "2", "--json", *sets)
+    assert res.returncode == 0, res.stderr
+    assert tuple(json.loads(res.stdout)) == JSON_KEYS
+    bad = [
+        (("evaluate", str(SMOKE), "--method", "mha3", "--policy", str(out / POLICY)), "--method"),
+        (("evaluate", str(SMOKE), "--method", "isha1", "--policy", str(tmp_path / "x.pt")),
+         "no such policy"),
+        (("evaluate", str(SMOKE), "--method", "isha1", "--policy", str(out / POLICY),
+          "--episodes", "0"), "--episodes"),
+        (("train", str(SMOKE), "--method", "isha7", "--out", str(tmp_path / "a")), "--method"),
+        (("train", str(SMOKE), "--method", "magic", "--out", str(tmp_path / "a")), "--method"),
+        (("train", str(SMOKE), "--method", "isha1", "--out", str(tmp_path / "a"),
+          "--set", "training.batch_sise=3"), "training.batch_sise"),
+        (("train", str(SMOKE), "--method", "isha1", "--out", str(tmp_path / "a"),
+          "--episodes", "0"), "--episodes"),
+        (("train", str(SMOKE), "--method", "isha1", "--out", str(tmp_path / "a"), "--resume"),
+         "no checkpoint"),
+    ]
+    from cosim.cli import main
+
+    for args, needle in bad:
+        code = main(list(args))
+        err = capsys.readouterr().err
+        assert code == 2, (args, err)
+        assert needle in err and "Traceback" not in err, (args, err)
