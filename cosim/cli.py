@@ -211,6 +211,25 @@ def _add_run_parser(sub) -> None:
     p.set_defaults(func=cmd_run)
 
 
+# ---------------------------------------------------------------------------- report
+def cmd_report(args) -> int:
+    from .report import build_report
+
+    md = build_report(args.dir, training=args.training, rollouts=not args.no_rollouts)
+    print(f"cosim report: {md} and {md.with_suffix('.html')} (figures in {md.parent / 'report'})")
+    return 0
+
+
+def add_report_parser(sub) -> None:
+    p = sub.add_parser("report", help="tables and the paper's figures from a run or sweep folder")
+    p.add_argument("dir", metavar="DIR", help="a `cosim run` output folder (single run or sweep)")
+    p.add_argument("--training", metavar="DIR", default=None,
+                   help="training folder(s) for Fig. 4 (default: the shipped policies' logs)")
+    p.add_argument("--no-rollouts", action="store_true",
+                   help="skip Fig. 5 / Fig. 3 (clustered-start episodes of the shipped policies)")
+    p.set_defaults(func=cmd_report)
+
+
 # ---------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -245,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_parser(sub)
 
     _add_train_parsers(sub)
+    add_report_parser(sub)
     return parser
 
 

@@ -450,3 +450,59 @@ def _html(markdown: str, root: Path) -> str:
              "img{max-width:100%}")
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>uav-cosim report</title>"
             f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n")
+
+
+# ---------------------------------------------------------------------------- assembling
+def load_training_logs(folder: str | Path) -> dict[str, pd.DataFrame]:
+    """Training logs under `folder`: every `episodes.csv` beside a `manifest.json` naming its
+    method (a `cosim train --out` folder), and `<method>_episodes.csv` files (shipped logs)."""
+    import json
+
+    folder = Path(folder)
+    logs: dict[str, pd.DataFrame] = {}
+    for manifest in sorted(folder.glob("**/manifest.json")):
+        log = manifest.parent / "episodes.csv"
+        try:
+            method = json.loads(manifest.read_text()).get("method")
+        except (OSError, ValueError):
+            continue
+        if method and log.exists() and "reward" in pd.read_csv(log, nrows=1).columns:
+            logs[method] = pd.read_csv(log)
+    for log in sorted(folder.glob("*_episodes.csv")):
+        logs.setdefault(log.name.removesuffix("_episodes.csv"), pd.read_csv(log))
+    return logs
+
+
+def build_report(root: str | Path, training: str | Path | None = None,
+                 rollouts: bool = True) -> Path:
+    """Everything `cosim report DIR` shows: the run's tables and figures, the training curves
+    (of `training`, else of the shipped policies), and clustered-start rollouts of the
+    shipped policies of the run's methods (when they fit the run's scenario)."""
+    import json
+
+    from . import policy as policy_mod
+    from . import scenario as scn_mod
+    from .table import table1
+
+    root = Path(root)
+    data = load_run(root)
+    manifest = root / "manifest.json"
+    scenario = None
+    if manifest.exists():
+        raw = json.loads(manifest.read_text()).get("scenario")
+        if raw:
+            scenario = scn_mod.Scenario.model_validate({**raw, "sweep": {}})
+    methods = _methods(data.episodes)
+    logs = load_training_logs(training) if training else load_training_logs(
+        policy_mod.shipped_path("vanilla").parent)
+    runs = {}
+    if rollouts and scenario is not None:
+        for method in methods:
+            if method not in policy_mod.shipped_methods():
+                continue
+            pol = policy_mod.load_shipped(method)
+            if pol.num_uavs == scenario.world.num_uavs:
+                runs[method] = clustered_rollout(scenario, pol, seed=scenario.seed)
+    n = scenario.world.num_uavs if scenario is not None else 4
+    return write_report(root, training_logs={m: logs[m] for m in logs if m in methods} or logs,
+                        rollouts=runs, scenario=scenario, table1=table1(methods, n))
