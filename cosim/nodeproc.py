@@ -51,6 +51,7 @@ __all__ = [
     "ATTACHMENT",
     "RunKeys",
     "NodeRunner",
+    "serve_many",
     "msg_shape_for",
     "make_agent_node",
     "make_helper_node",
@@ -163,7 +164,7 @@ class NodeRunner:
 
     def __init__(self, connect, keys: RunKeys, name: str, subs: dict, pubs: dict,
                  report: tuple[str, str] | None = None, *, lease_ms: int | None = 1000,
-                 watch_hub: bool = False):
+                 watch_hub: bool = False, inbox: queue.SimpleQueue | None = None):
         self.connect = connect
         self.keys = keys
         self.name = name
@@ -174,7 +175,7 @@ class NodeRunner:
         self.watch_hub = watch_hub
         self.node = None
         self.session: zenoh.Session | None = None
-        self._q: queue.Queue = queue.Queue()
+        self._q: queue.SimpleQueue = inbox if inbox is not None else queue.SimpleQueue()
         self._pubs: dict = {}
         self._subs: list = []
         self._pending: dict = {}
@@ -189,7 +190,7 @@ class NodeRunner:
         def on_sample(sample) -> None:  # zenoh thread: queue only
             try:
                 att = sample.attachment
-                q.put_nowait((channel, str(sample.key_expr), sample.payload.to_bytes(),
+                q.put_nowait((self, channel, str(sample.key_expr), sample.payload.to_bytes(),
                               att.to_bytes() if att is not None else None,
                               time.perf_counter()))
             except Exception:  # noqa: BLE001
@@ -230,28 +231,16 @@ class NodeRunner:
         self._pending[uav] = t_recv - t_put
 
     # ------------------------------------------------------------------ node side
+    def process(self, item) -> None:
+        """Hand one queued sample ``(runner, channel, key, payload, attachment, t)`` over."""
+        _, channel, key, payload, att, t_recv = item
+        self._note_transit(channel, key, att, t_recv)
+        self.node.handle(channel, payload, key)
+
     def serve(self, poll_s: float = 0.25) -> None:
         """Hand queued messages to the node until SHUTDOWN, :attr:`stop_event`, or (with
         ``watch_hub``) the emulator's token vanishing / the parent process dying."""
-        node, q = self.node, self._q
-        parent = os.getppid()
-        hub_seen = False
-        poll = getattr(node, "poll", None)
-        while not self.stop_event.is_set() and not node.stopped:
-            try:
-                channel, key, payload, att, t_recv = q.get(
-                    timeout=poll_s if getattr(node, "pending", None) is None else 0.01)
-            except queue.Empty:
-                if poll is not None:
-                    poll()
-                if self.watch_hub:
-                    alive = self._live.alive()
-                    hub_seen = hub_seen or "emulator" in alive
-                    if (hub_seen and "emulator" not in alive) or os.getppid() != parent:
-                        return
-                continue
-            self._note_transit(channel, key, att, t_recv)
-            node.handle(channel, payload, key)
+        serve_many([self], self._q, self.stop_event, poll_s)
 
     def close(self) -> None:
         for closer in ([self._live.close] if self._live else []) + \
@@ -262,6 +251,32 @@ class NodeRunner:
             except Exception:  # noqa: BLE001 - close the rest regardless
                 pass
         self._subs = []
+
+
+def serve_many(runners: list[NodeRunner], q: queue.SimpleQueue, stop_event: threading.Event,
+               poll_s: float = 0.25) -> None:
+    """One thread serving the nodes of ``runners``, whose samples all arrive on ``q``.
+
+    Returns when every node has stopped (SHUTDOWN), ``stop_event`` is set, or -- for runners
+    with ``watch_hub`` -- the emulator's token vanished or the parent process is gone."""
+    parent = os.getppid()
+    hub_seen = False
+    watcher = next((r for r in runners if r.watch_hub), None)
+    pollers = [r.node.poll for r in runners if hasattr(r.node, "poll")]
+    while not stop_event.is_set() and not all(r.node.stopped for r in runners):
+        busy = any(getattr(r.node, "pending", None) is not None for r in runners)
+        try:
+            item = q.get(timeout=0.01 if busy else poll_s)
+        except queue.Empty:
+            for poll in pollers:
+                poll()
+            if watcher is not None:
+                alive = watcher._live.alive()
+                hub_seen = hub_seen or "emulator" in alive
+                if (hub_seen and "emulator" not in alive) or os.getppid() != parent:
+                    return
+            continue
+        item[0].process(item)
 
 
 # ---------------------------------------------------------------------- process entry
@@ -303,10 +318,11 @@ def main(argv: list[str] | None = None) -> int:
     policy = Policy.load(args.policy)
     keys = RunKeys(args.run_id)
     runners: list[NodeRunner] = []
+    inbox: queue.SimpleQueue = queue.SimpleQueue()  # one thread serves every node hosted here
     if args.node == "helper":
         subs, pubs, rep = helper_wiring(keys, policy.num_uavs)
         r = NodeRunner(args.connect, keys, "helper", subs, pubs, rep, lease_ms=args.lease_ms,
-                       watch_hub=True)
+                       watch_hub=True, inbox=inbox)
         r.node = make_helper_node(policy, r.publish, dtype=args.dtype,
                                   send_attention=args.attention)
         runners.append(r)
@@ -314,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in _parse_uavs(args.uavs):
             subs, pubs, rep = agent_wiring(keys, n)
             r = NodeRunner(args.connect, keys, f"uav{n}", subs, pubs, rep,
-                           lease_ms=args.lease_ms, watch_hub=True)
+                           lease_ms=args.lease_ms, watch_hub=True, inbox=inbox)
             r.node = make_agent_node(policy, n, r.publish, dtype=args.dtype,
                                      deterministic=not args.stochastic,
                                      seed=args.seed * 100003 + n)
@@ -322,15 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for r in runners:
             r.start()
-        threads = [threading.Thread(target=r.serve, name=r.name, daemon=True)
-                   for r in runners[1:]]
-        for t in threads:
-            t.start()
-        runners[0].serve()
-        for r in runners[1:]:
-            r.stop_event.set()
-        for t in threads:
-            t.join(2.0)
+        serve_many(runners, inbox, threading.Event())
     except KeyboardInterrupt:
         pass
     finally:

@@ -71,6 +71,7 @@ from .nodeproc import (
     make_agent_node,
     make_helper_node,
     msg_shape_for,
+    serve_many,
 )
 from .trace import TraceWriter
 from .transport import DEFAULT_LISTEN, Liveliness, declare_publisher, open_hub, wait_matching
@@ -95,6 +96,7 @@ class RuntimeOptions:
     transport: str = "zenoh"  # "zenoh" or "direct"
     processes: bool = False  # zenoh only: nodes in separate OS processes
     agents_per_process: int = 1  # --processes: agent nodes hosted per process
+    node_threads: str = "per-node"  # in-process: a thread per node, or one "shared" thread
     listen: tuple[str, ...] = ()  # extra hub endpoints for outside observers
     trace_attention: bool = True  # helper publishes attention scores (when a trace is written)
     node_timeout_s: float = 2.0  # wall deadline of one wait on a node
@@ -110,6 +112,9 @@ class RuntimeOptions:
             raise ValueError(f"transport must be 'zenoh' or 'direct', got {self.transport!r}")
         if self.processes and self.transport != "zenoh":
             raise ValueError("processes=True needs transport='zenoh'")
+        if self.node_threads not in ("per-node", "shared"):
+            raise ValueError(f"node_threads must be 'per-node' or 'shared', got "
+                             f"{self.node_threads!r}")
         if self.agents_per_process < 1:
             raise ValueError("agents_per_process must be >= 1")
         self.listen = tuple(self.listen or ())
@@ -394,27 +399,37 @@ class Runtime:
 
     def _spawn_threads(self) -> None:
         ep = self.bus.endpoint
+        shared = self.options.node_threads == "shared"
+        inbox = queue.SimpleQueue() if shared else None
         specs = []
         for n in range(self.n):
             subs, pubs, rep = agent_wiring(self.keys, n)
             r = NodeRunner(ep, self.keys, f"uav{n}", subs, pubs, rep,
-                           lease_ms=self.options.node_lease_ms)
+                           lease_ms=self.options.node_lease_ms, inbox=inbox)
             r.node = make_agent_node(self.policy, n, r.publish, dtype=self.dtype,
                                      deterministic=self.options.deterministic,
                                      seed=self._node_seed(n))
             specs.append(r)
         subs, pubs, rep = helper_wiring(self.keys, self.n)
         r = NodeRunner(ep, self.keys, "helper", subs, pubs, rep,
-                       lease_ms=self.options.node_lease_ms)
+                       lease_ms=self.options.node_lease_ms, inbox=inbox)
         r.node = make_helper_node(self.policy, r.publish, dtype=self.dtype,
                                   send_attention=self._send_attention())
         specs.append(r)
         self.runners = specs
         for r in specs:
             r.start(self.options.startup_timeout_s)
-            t = threading.Thread(target=r.serve, name=f"node-{r.name}", daemon=True)
+        if shared:
+            self._shared_stop = threading.Event()
+            t = threading.Thread(target=serve_many, args=(specs, inbox, self._shared_stop),
+                                 name="nodes", daemon=True)
             t.start()
             self.threads.append(t)
+        else:
+            for r in specs:
+                t = threading.Thread(target=r.serve, name=f"node-{r.name}", daemon=True)
+                t.start()
+                self.threads.append(t)
 
     def _spawn_processes(self) -> None:
         opt = self.options
@@ -513,6 +528,8 @@ class Runtime:
                     bus.send(key, data)
         for r in self.runners:
             r.stop_event.set()
+        if getattr(self, "_shared_stop", None) is not None:
+            self._shared_stop.set()
         for t in self.threads:
             t.join(2.0)
         for r in self.runners:
@@ -824,15 +841,11 @@ class Runtime:
                        "dl_delivered": len(got_dl), "ul_lost": lost["ul"],
                        "dl_lost": lost["dl"], "act_lost": lost["act"], "wall_s": wall_round}
                 ep.rounds_log.append(rnd)
-                for t in ul_tr:
-                    ep.records.append(t.record())
-                for t in dl_tr:
-                    ep.records.append(t.record())
+                recs = [t.record() for t in ul_tr] + [t.record() for t in dl_tr]
+                ep.records.extend(recs)
                 if tw is not None:
-                    for t in ul_tr:
-                        tw.link(t.record())
-                    for t in dl_tr:
-                        tw.link(t.record())
+                    for rec in recs:
+                        tw.link(rec)
                     tw.round(rnd)
                     att = ep.buffers["att"].get("att")
                     if att is not None:

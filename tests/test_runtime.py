@@ -318,7 +318,19 @@ def test_killed_agent_process_is_survived_and_its_traffic_counted_lost():
         t0 = time.perf_counter()
         res = rt.run_episode(0, max_rounds=10, on_round=on_round)
         wall = time.perf_counter() - t0
-        again = rt.run_episode(1, max_rounds=3)  # the run goes on without it
+        # a hung node (SIGSTOP): alive until its 1 s lease runs out, then dead; it rejoins
+        # once it runs again (SIGCONT)
+        pid2 = rt.node_pid("uav2")
+
+        def hang(info):
+            if info.round == 1:
+                os.kill(pid2, signal.SIGSTOP)
+            if info.round == 4:
+                os.kill(pid2, signal.SIGCONT)
+
+        t0 = time.perf_counter()
+        again = rt.run_episode(1, max_rounds=12, on_round=hang)  # goes on without UAV 1
+        wall2 = time.perf_counter() - t0
     assert res.rounds == 10 and wall < 5.0  # no deadline was waited out: it is known dead
     ul1 = [r["round"] for r in res.records if r["direction"] == "ul" and r["uav"] == 1]
     assert ul1 == [0, 1, 2]
@@ -326,7 +338,10 @@ def test_killed_agent_process_is_survived_and_its_traffic_counted_lost():
     # the helper still sends to UAV 1 (it cannot know), and UAV 1's held x goes stale
     assert len([r for r in res.records if r["direction"] == "dl" and r["uav"] == 1]) == 10
     assert res.stale_ul_fraction == pytest.approx(7 / 30)
-    assert again.rounds == 3 and again.lost["ul"] == 3
+    assert again.rounds == 12 and wall2 < 5.0  # the hang cost about one lease, not deadlines
+    ul2 = {r["round"] for r in again.records if r["direction"] == "ul" and r["uav"] == 2}
+    assert {0, 1} <= ul2 and 2 not in ul2 and len(ul2) < 12
+    assert again.lost["ul"] == 12 + (12 - len(ul2))  # UAV 1 every round, UAV 2 while hung
 
 
 # ---------------------------------------------------------------------------- the trace
