@@ -157,7 +157,9 @@ class AgentNode:
         self.dtype = dtype
         self.deterministic = bool(deterministic)
         self.rng = np.random.default_rng(seed)
-        self.kind = codec.Kind
+        self.kind = k = codec.Kind
+        self._control_shapes = {k.OBSERVATION: (OBS_DIM,), k.DL_END: (0,), k.RESET: (0,),
+                                k.SHUTDOWN: (0,)}
         self.stopped = False
         self.drops: dict[str, int] = {}
         self.published = 0
@@ -201,20 +203,16 @@ class AgentNode:
         return msg
 
     def _on_control(self, payload: bytes, key: str) -> None:
-        try:
-            head = self.codec.peek_header(payload)
-        except ValueError as exc:
-            self._drop(key, drop_reason(exc), payload)
-            return
-        k = self.kind
-        expected = {k.OBSERVATION: (OBS_DIM,), k.DL_END: (0,), k.RESET: (0,), k.SHUTDOWN: (0,)}
-        if head.kind not in expected:
-            self._drop(key, "kind", payload)
-            return
-        msg = self._decode(payload, key, head.kind, expected[head.kind])
+        msg = self._decode(payload, key, None)
         if msg is None:
             return
-        if msg.receiver != self.uav or msg.sender != self.codec.EMULATOR:
+        k = self.kind
+        shape = self._control_shapes.get(msg.kind)
+        if shape is None:
+            self._drop(key, "kind", payload)
+        elif msg.array.shape != shape:
+            self._drop(key, "shape", payload)
+        elif msg.receiver != self.uav or msg.sender != self.codec.EMULATOR:
             self._drop(key, "address", payload)
         elif msg.kind == k.OBSERVATION:
             self._on_observation(msg, key, payload)

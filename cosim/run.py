@@ -6,6 +6,7 @@ Output directory (every file written atomically)::
     messages.parquet    one row per UL/DL transfer: the /link fields + episode
     energy.csv          joules per episode, UAV and direction
     traces/episode_XXX.mcap   /link, /round, /uav/poses, /uav/state, /helper/attention, /drops
+    logs/               the node processes' output (--processes only)
     manifest.json       scenario (hash + resolved), method, policy + sha256, seeds, versions,
                         git revision, command line, wall time
     report.md           the headline table
@@ -16,6 +17,7 @@ of the episodes completed so far.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import platform
@@ -208,6 +210,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     out.mkdir(parents=True, exist_ok=True)
     if trace:
         (out / "traces").mkdir(exist_ok=True)
+    if options.processes and options.log_dir is None:  # keep the node processes' logs
+        options = dataclasses.replace(options, log_dir=str(out / "logs"))
     transport = ("direct" if options.transport == "direct" else
                  "zenoh-processes" if options.processes else "zenoh-threads")
     started = datetime.now(timezone.utc)

@@ -322,6 +322,14 @@ class Runtime:
         self._inbox_routes[self.keys.att_tx] = ("att", None)
         for name in self._node_names:
             self._inbox_routes[self.keys.drop_tx(name)] = ("drop", name)
+        # what the emulator accepts per inbox category: kind, shape, sender, receiver
+        # (None: the UAV of the key)
+        self._expect = {
+            "ul": (wire.Kind.UPLINK, (self.embed_dim,), None, wire.HELPER),
+            "dl": (wire.Kind.DOWNLINK, self.msg_shape, wire.HELPER, None),
+            "act": (wire.Kind.ACTION, (2,), None, wire.EMULATOR),
+            "att": (wire.Kind.ATTENTION, None, wire.HELPER, wire.EMULATOR),
+        }
         self._started = False
 
     # ------------------------------------------------------------------ lifecycle
@@ -584,12 +592,11 @@ class Runtime:
                 return
             self._drop(key, reason, nbytes, node=who)
             return
-        kind, shape, sender, receiver = {
-            "ul": (wire.Kind.UPLINK, (self.embed_dim,), who, wire.HELPER),
-            "dl": (wire.Kind.DOWNLINK, self.msg_shape, wire.HELPER, who),
-            "act": (wire.Kind.ACTION, (2,), who, wire.EMULATOR),
-            "att": (wire.Kind.ATTENTION, None, wire.HELPER, wire.EMULATOR),
-        }[cat]
+        kind, shape, sender, receiver = self._expect[cat]
+        if sender is None:
+            sender = who
+        if receiver is None:
+            receiver = who
         try:
             msg = wire.decode(item.payload, expect_kind=kind, expect_shape=shape)
         except wire.WireError as exc:

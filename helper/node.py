@@ -125,23 +125,17 @@ class HelperNode:
 
     def _on_control(self, payload: bytes, key: str) -> None:
         try:
-            head = self.codec.peek_header(payload)
+            msg = self.codec.decode(payload)
         except ValueError as exc:
             self._drop(key, _reason(exc), payload)
             return
         k = self.kind
-        expected = {k.UL_END: (self.n,), k.RESET: head.shape if head.shape in ((0,), (1,))
-                    else (0,), k.SHUTDOWN: (0,)}
-        if head.kind not in expected:
+        shapes = {k.UL_END: ((self.n,),), k.RESET: ((0,), (1,)), k.SHUTDOWN: ((0,),)}
+        if msg.kind not in shapes:
             self._drop(key, "kind", payload)
-            return
-        try:
-            msg = self.codec.decode(payload, expect_kind=head.kind,
-                                    expect_shape=expected[head.kind])
-        except ValueError as exc:
-            self._drop(key, _reason(exc), payload)
-            return
-        if msg.sender != self.codec.EMULATOR or msg.receiver != self.codec.HELPER:
+        elif msg.array.shape not in shapes[msg.kind]:
+            self._drop(key, "shape", payload)
+        elif msg.sender != self.codec.EMULATOR or msg.receiver != self.codec.HELPER:
             self._drop(key, "address", payload)
         elif msg.kind == k.UL_END:
             if msg.round <= self.round:
