@@ -196,7 +196,21 @@ def _add_run_parser(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a dotted key (repeatable), e.g. --set method=isha1")
     p.add_argument("--no-sweep", action="store_true",
-                   help="run the base configuration only (the sweep block is not expanded here)")
+                   help="run the base configuration only, not the cells of the sweep block")
+    p.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)), metavar="J",
+                   help="sweep cells run in parallel (default: the number of CPUs)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="sweep cells as local processes or as Ray tasks")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue a sweep in DIR: skip finished cells, rerun unfinished ones")
+    p.add_argument("--only", action="append", default=[], metavar="KEY=VALUE",
+                   help="keep only the sweep cells with this value (repeatable)")
+    p.add_argument("--policy-dir", default=None, metavar="DIR",
+                   help="sweep: <method>.pt policy files to use instead of the shipped ones")
+    p.add_argument("--no-report", action="store_true",
+                   help="sweep: do not write report.md / report.html at the end")
     p.add_argument("--processes", action="store_true",
                    help="agent and helper nodes as separate OS processes")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",

@@ -319,9 +319,11 @@ def run_command(args) -> int:
     source = args.scenario or "embedded paper scenario"
     scn = scn_mod.load(args.scenario or scn_mod.builtin_path("paper"), args.set)
     if scn.sweep and not args.no_sweep:
-        cells = scn_mod.cell_count(scn)
-        print(f"cosim run: the scenario's sweep block ({cells} cells) was not expanded; running "
-              "its base configuration (pass --no-sweep to silence this)", file=sys.stderr)
+        from .sweep import sweep_command
+
+        return sweep_command(args, scn, source)
+    if args.only or args.resume:
+        raise ValueError("--only / --resume: apply to sweeps; this run has no sweep to expand")
     options = RuntimeOptions(transport=args.transport, processes=args.processes,
                              listen=tuple(args.listen or ()))
     results = run_scenario(scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,

@@ -301,6 +301,8 @@ def builtin_path(name: str = "paper") -> Path:
 def set_dotted(data: dict, key: str, value: Any) -> None:
     """Set `a.b.c` in a nested dict, creating sections as needed."""
     parts = key.split(".")
+    if parts[0] == "sweep" and len(parts) > 1:  # sweep entries are keyed by dotted keys
+        parts = ["sweep", ".".join(parts[1:])]
     node = data
     for part in parts[:-1]:
         child = node.setdefault(part, {})

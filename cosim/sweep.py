@@ -334,3 +334,86 @@ def combine(out: Path, cells: list[Cell]) -> Path | None:
     path = out / "results.parquet"
     write_parquet_atomic(table, path)
     return path
+
+
+# ---------------------------------------------------------------------------- command line
+class SweepProgress:
+    """Two rich bars (cells, episodes) with rate and ETA, fed by run_sweep's events."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
+        self.failed: list[str] = []
+        if enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"),
+                TimeRemainingColumn(),
+            )
+
+    def __call__(self, event: str, **kw) -> None:
+        if event == "cell" and not kw["ok"]:
+            self.failed.append(kw["cell_id"])
+        if not self.enabled:
+            return
+        if event == "start":
+            self.bar.start()
+            self.cells = self.bar.add_task("cells", total=kw["todo"], rate="")
+            self.episodes = self.bar.add_task("episodes", total=kw["episodes"], rate="")
+            self.t0 = time.time()
+        elif event == "episode":
+            self.bar.advance(self.episodes)
+            done = self.bar.tasks[self.episodes].completed
+            self.bar.update(self.episodes, rate=f"{done / max(time.time() - self.t0, 1e-9):.2f}/s")
+        elif event == "cell":
+            self.bar.advance(self.cells)
+            if not kw["ok"]:
+                self.bar.console.print(f"[red]cell {kw['cell_id']} failed[/red]: {kw['error']}")
+
+    def stop(self) -> None:
+        if self.enabled and self.bar.live.is_started:
+            self.bar.stop()
+
+
+def sweep_command(args, scn: scn_mod.Scenario, source: str) -> int:
+    """`cosim run` on a scenario with a sweep block: run the cells, combine, report."""
+    import sys
+
+    if args.processes or args.listen:
+        raise ValueError("--processes / --listen: run one cell at a time (add --no-sweep or "
+                         "--only) to attach node processes or observers")
+    if args.policy and len({c.scenario.method for c in plan(scn, args.only)}) > 1:
+        raise ValueError("--policy: one file cannot serve several methods; use --policy-dir")
+    options = {
+        "episodes": args.episodes, "policy": args.policy, "policy_dir": args.policy_dir,
+        "trace": not args.no_trace, "runtime": {"transport": args.transport},
+        "source": source, "command": list(sys.argv),
+    }
+    bar = SweepProgress(enabled=not args.quiet)
+    try:
+        outcome = run_sweep(scn, args.out, options=options, jobs=args.jobs, backend=args.backend,
+                            address=args.address, resume=args.resume, only=args.only,
+                            progress=bar, command=list(sys.argv))
+    finally:
+        bar.stop()
+    print(f"cosim run: {len(outcome.cells)} cell(s): {len(outcome.ran)} ran, "
+          f"{len(outcome.skipped)} already finished, {len(outcome.failed)} failed "
+          f"in {outcome.wall_s:.0f} s -> {args.out}/results.parquet")
+    if not args.no_report and outcome.results_path is not None:
+        from .report import build_report
+
+        md = build_report(args.out)
+        print(f"cosim run: report -> {md} (and {md.with_suffix('.html').name})")
+    if outcome.failed:
+        print(f"cosim run: {len(outcome.failed)} cell(s) failed; see {args.out}/failures/",
+              file=sys.stderr)
+        return 1
+    return 0

@@ -106,3 +106,29 @@ def test_ray_backend_gives_the_same_table(tmp_path, policy_dir):
                         backend="ray")
     assert not ray_out.failed
     pd.testing.assert_frame_equal(comparable(local.results_path), comparable(ray_out.results_path))
+
+
+def test_cli_sweep_bad_keys_exit_2_and_full_run(tmp_path, policy_dir):
+    import subprocess
+    import sys
+
+    def cosim(*args):
+        return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True,
+                              text=True, cwd=ROOT)
+
+    bad = cosim("run", "scenarios/smoke.yaml", "--out", str(tmp_path / "x"), "--only", "seed=1")
+    assert bad.returncode == 2 and "--only seed: not a swept key" in bad.stderr
+    bad = cosim("run", "scenarios/smoke.yaml", "--out", str(tmp_path / "x"),
+                "--set", "sweep.radio.downlink.pwr=[1]")
+    assert bad.returncode == 2 and "sweep.radio.downlink.pwr: unknown key" in bad.stderr
+    assert "Traceback" not in bad.stderr and not (tmp_path / "x" / "cells").exists()
+    ok = cosim("run", "scenarios/smoke.yaml", "--out", str(tmp_path / "sw"), "--episodes", "1",
+               "--policy-dir", str(policy_dir), "--set", "world.horizon_s=4", "--jobs", "2",
+               "--quiet", "--no-trace", "--only", "method=isha1")
+    assert ok.returncode == 0, ok.stderr
+    assert "2 cell(s): 2 ran" in ok.stdout and (tmp_path / "sw" / "report.md").exists()
+    again = cosim("run", "scenarios/smoke.yaml", "--out", str(tmp_path / "sw"), "--episodes", "1",
+                  "--policy-dir", str(policy_dir), "--set", "world.horizon_s=4", "--quiet",
+                  "--no-trace", "--resume")
+    assert again.returncode == 0, again.stderr
+    assert "4 cell(s): 2 ran, 2 already finished" in again.stdout
