@@ -1,5 +1,5 @@
-"""`cosim run` end to end through the CLI: every output file, dtype knob, transport-independent
-physics, and user errors (exit 2)."""
+"""`cosim run --no-sweep` (one configuration) end to end through the CLI: every output file,
+the dtype knob, transport-independent physics, and user errors (exit 2). Sweeps: test_sweep.py."""
 
 from __future__ import annotations
 
@@ -29,15 +29,13 @@ def policy_file(tmp_path_factory):
 def _run(tmp_path, name, policy, *extra):
     out = tmp_path / name
     rc = main(["run", SMOKE, "--out", str(out), "--episodes", "1", "--policy", policy,
-               "--quiet", *extra])
+               "--quiet", "--no-sweep", *extra])  # the base configuration of the smoke sweep
     assert rc == 0
     return out
 
 
-def test_cosim_run_writes_every_output(tmp_path, policy_file, capsys):
+def test_cosim_run_writes_every_output(tmp_path, policy_file):
     out = _run(tmp_path, "run", policy_file)
-    err = capsys.readouterr().err
-    assert "sweep block (4 cells) was not expanded" in err
     for name in ("episodes.csv", "messages.parquet", "energy.csv", "manifest.json", "report.md",
                  "traces/episode_000.mcap"):
         assert (out / name).is_file(), name
@@ -89,14 +87,14 @@ def test_user_errors_exit_2(tmp_path, policy_file, capsys):
     out = str(tmp_path / "x")
     assert main(["run", SMOKE, "--out", out, "--quiet", "--no-sweep"]) == 2
     assert "--policy" in capsys.readouterr().err  # no shipped policy for isha1 yet
-    assert main(["run", SMOKE, "--out", out, "--policy", policy_file, "--quiet",
+    assert main(["run", SMOKE, "--out", out, "--policy", policy_file, "--quiet", "--no-sweep",
                  "--set", "method=mha3"]) == 2
     assert "method" in capsys.readouterr().err
-    assert main(["run", SMOKE, "--out", out, "--policy", policy_file, "--quiet",
+    assert main(["run", SMOKE, "--out", out, "--policy", policy_file, "--quiet", "--no-sweep",
                  "--set", "message.dtype=int4"]) == 2
     assert "message.dtype" in capsys.readouterr().err
     assert main(["run", SMOKE, "--out", out, "--policy", str(tmp_path / "none.pt"),
-                 "--quiet"]) == 2
+                 "--quiet", "--no-sweep"]) == 2
     assert "none.pt" in capsys.readouterr().err
 
 
