@@ -197,9 +197,14 @@ def test_zenoh_round_trip_carries_the_exact_bytes():
         assert rt.endpoint != listen
         obs = open_client(listen)
         got: list = []
-        sub = obs.declare_subscriber(f"{rt.keys.root}/ul/*/2",
+        sub = obs.declare_subscriber(f"{rt.keys.root}/**",
                                      lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
-        time.sleep(0.2)
+        probe = declare_publisher(rt.bus.hub.session, f"{rt.keys.root}/probe")
+        deadline = time.perf_counter() + 5.0
+        while not got and time.perf_counter() < deadline:  # the observer is subscribed
+            probe.put(b"probe")
+            time.sleep(0.02)
+        assert got
         try:
             res = rt.run_episode(0, max_rounds=3)
             time.sleep(0.1)
@@ -209,8 +214,8 @@ def test_zenoh_round_trip_carries_the_exact_bytes():
     ul_sent = [d for ch, d in sent if ch == "ul"]
     ul_seen = [d for ch, key, d in seen if ch == "ul" and key.endswith("/ul/rx/2")]
     assert len(ul_sent) == 3 and ul_seen == ul_sent
-    tx = [d for k, d in got if "/ul/tx/" in k]
-    rx = [d for k, d in got if "/ul/rx/" in k]
+    tx = [d for k, d in got if k.endswith("/ul/tx/2")]
+    rx = [d for k, d in got if k.endswith("/ul/rx/2")]
     assert tx == rx == ul_sent
     for k, data in enumerate(ul_sent):
         msg = wire.decode(data, expect_kind=wire.Kind.UPLINK, expect_shape=(63,))
