@@ -206,6 +206,25 @@ def test_garbage_on_every_key_is_delivered_and_rejected(net, keys):
     pubs = {k: declare_publisher(node, k) for k in key_list}
     hub_pubs = {k: declare_publisher(hub.session, k) for k in key_list}
     _matched(*pubs.values(), *hub_pubs.values())
+    # Each side also subscribes locally, so matching does not prove the other side's
+    # subscription has arrived yet: exchange a probe each way, then start clean.
+    probe = keys.ctl("probe")
+    probes = {declare_publisher(node, probe): b"from-node", declare_publisher(hub.session, probe):
+              b"from-hub"}
+    seen = {id(box): False, id(node_box): False}
+    deadline = time.perf_counter() + 15.0
+    while not all(seen.values()) and time.perf_counter() < deadline:
+        for pub, tag in probes.items():
+            pub.put(tag)
+        for mb, want in ((box, b"from-node"), (node_box, b"from-hub")):
+            item = mb.get(0.05)
+            while item is not None:
+                seen[id(mb)] |= item.payload == want
+                item = mb.get(0)
+    assert all(seen.values()), "the remote subscriptions never arrived"
+    time.sleep(0.05)
+    box.drain()
+    node_box.drain()
     for k in key_list:
         for g in garbage:
             pubs[k].put(g)  # client -> hub
@@ -218,7 +237,7 @@ def test_garbage_on_every_key_is_delivered_and_rejected(net, keys):
         deadline = time.perf_counter() + 15.0  # generous: CI machines may be loaded
         while len(items) < 2 * total + 1 and time.perf_counter() < deadline:
             item = mailbox.get(0.5)
-            if item is not None:
+            if item is not None and item.key != probe:  # a late probe is not garbage
                 items.append(item)
         assert len(items) == 2 * total + 1
         reasons = []
