@@ -190,7 +190,8 @@ def _add_run_parser(sub) -> None:
                     "traces/*.mcap, manifest.json and report.md into DIR.")
     p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
                    help="scenario YAML file (default: the embedded paper scenario)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default: results/<scenario>-<date>-<time>)")
     p.add_argument("--episodes", type=int, default=None, metavar="K",
                    help="episodes (default: evaluation.episodes)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -318,6 +318,8 @@ def run_command(args) -> int:
     """The `cosim run` subcommand (see cosim/cli.py for the flags)."""
     source = args.scenario or "embedded paper scenario"
     scn = scn_mod.load(args.scenario or scn_mod.builtin_path("paper"), args.set)
+    if args.out is None:
+        args.out = str(Path("results") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     if scn.sweep and not args.no_sweep:
         from .sweep import sweep_command
 
