@@ -139,6 +139,26 @@ def _sac_config(scn: Scenario) -> SACConfig:
     )
 
 
+RESUME_FREE_KEYS = ("name", "description", "evaluation", "sweep", "radio", "message")
+RESUME_FREE_TRAINING_KEYS = ("episodes", "checkpoint_every", "threads")
+
+
+def training_hash(scn: Scenario) -> str:
+    """Hash of the configuration a training run depends on; ``--resume`` requires it to match.
+
+    Left out: labels, the radio, message and evaluation sections and the sweep (training runs
+    under a perfect channel), and the bookkeeping keys ``training.episodes`` (resume with a
+    larger ``--episodes`` to train longer), ``training.checkpoint_every`` and
+    ``training.threads`` (a different thread count is allowed, but only the same one repeats
+    an uninterrupted run bit for bit)."""
+    import hashlib
+
+    data = scn.model_dump(mode="json", exclude=set(RESUME_FREE_KEYS))
+    for key in RESUME_FREE_TRAINING_KEYS:
+        data["training"].pop(key, None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
+
+
 def _versions() -> dict[str, str]:
     out = {"python": platform.python_version(), "platform": platform.platform()}
     for pkg in ("uav-cosim", "torch", "numpy", "pydantic", "pandas"):
@@ -369,6 +389,7 @@ class Trainer:
             "method": self.method,
             "seed": self.seed,
             "scenario_hash": self.scn.short_hash(),
+            "training_hash": training_hash(self.scn),
             "episode": self.episode,
             "env_steps": self.env_steps,
             "wall_s": self.wall_s,
@@ -392,10 +413,11 @@ class Trainer:
         if state.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{source}: not a {CHECKPOINT_FORMAT} file")
         for key, mine in (("method", self.method), ("seed", self.seed),
-                          ("scenario_hash", self.scn.short_hash())):
+                          ("training_hash", training_hash(self.scn))):
             if state[key] != mine:
                 what = {"method": "--method", "seed": "--seed",
-                        "scenario_hash": "scenario (configuration hash)"}[key]
+                        "training_hash": "scenario (configuration hash of what training "
+                                         "depends on)"}[key]
                 raise ValueError(
                     f"{what}: the checkpoint in {source} was made with {key} {state[key]!r}, "
                     f"this run has {mine!r}"
@@ -446,6 +468,7 @@ class Trainer:
                 "seed": self.seed,
                 "scenario_name": self.scn.name,
                 "scenario_hash": self.scn.short_hash(),
+                "training_hash": training_hash(self.scn),
                 **entry,
                 "scenario": self.scn.model_dump(mode="json", exclude={"sweep"}),
             }

@@ -67,19 +67,63 @@ def _project_normalized(w: Tensor, x_t: Tensor, n_maps: int, d: int) -> Tensor:
     return y * torch.rsqrt(y.square().mean(dim=2, keepdim=True) + _EPS)
 
 
+def _rel(q: Tensor, k: Tensor) -> Tensor:
+    n = k.shape[-2]
+    return torch.stack(
+        [torch.linalg.vecdot(q, k[..., j : j + 1, :], dim=-3) for j in range(n)], dim=-2
+    )
+
+
+def _wsum(a: Tensor, v: Tensor) -> Tensor:
+    n = v.shape[-2]
+    y = a[..., 0, :].unsqueeze(-3) * v[..., 0:1, :]
+    for j in range(1, n):
+        y.addcmul_(a[..., j, :].unsqueeze(-3), v[..., j : j + 1, :])
+    return y
+
+
+class _Relevance(torch.autograd.Function):
+    """``rho[..., i, j, b] = sum_d q[..., d, i, b] k[..., d, j, b]``: ``q, k (..., D, N, B)`` ->
+    ``(..., N, N, B)``. Written out (one wide product per key agent j) with a hand-written
+    backward in terms of :class:`_WeightedSum`'s kernel: autograd's version of the same
+    broadcasting products is several times slower on CPU."""
+
+    @staticmethod
+    def forward(ctx, q: Tensor, k: Tensor) -> Tensor:
+        ctx.save_for_backward(q, k)
+        return _rel(q, k)
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        q, k = ctx.saved_tensors
+        dq = _wsum(g, k) if ctx.needs_input_grad[0] else None
+        dk = _wsum(g.transpose(-2, -3), q) if ctx.needs_input_grad[1] else None
+        return dq, dk
+
+
+class _WeightedSum(torch.autograd.Function):
+    """``y[..., d, i, b] = sum_j alpha[..., i, j, b] v[..., d, j, b]``: ``alpha (..., N, N, B)``,
+    ``v (..., D, N, B)`` -> ``(..., D, N, B)``, accumulated in place, hand-written backward."""
+
+    @staticmethod
+    def forward(ctx, a: Tensor, v: Tensor) -> Tensor:
+        ctx.save_for_backward(a, v)
+        return _wsum(a, v)
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        a, v = ctx.saved_tensors
+        da = _rel(g, v) if ctx.needs_input_grad[0] else None
+        dv = _wsum(a.transpose(-2, -3), g) if ctx.needs_input_grad[1] else None
+        return da, dv
+
+
 def _relevance(q: Tensor, k: Tensor, n: int) -> Tensor:
-    """``rho[..., i, j, b] = sum_d q[..., d, i, b] k[..., d, j, b]`` for ``q, k`` ``(..., D, N, B)``
-    -> ``(..., N, N, B)`` (one wide product per key agent j)."""
-    return torch.stack([(q * k[..., j : j + 1, :]).sum(dim=-3) for j in range(n)], dim=-2)
+    return _Relevance.apply(q, k)
 
 
 def _weighted_sum(alpha: Tensor, v: Tensor, n: int) -> Tensor:
-    """``y[..., d, i, b] = sum_j alpha[..., i, j, b] v[..., d, j, b]``: ``alpha (..., N, N, B)``,
-    ``v (..., D, N, B)`` -> ``(..., D, N, B)``."""
-    y = alpha[..., 0, :].unsqueeze(-3) * v[..., 0:1, :]
-    for j in range(1, n):
-        y = y + alpha[..., j, :].unsqueeze(-3) * v[..., j : j + 1, :]
-    return y
+    return _WeightedSum.apply(alpha, v)
 
 
 class StackedMessages:

@@ -18,19 +18,37 @@ world:
     cluster_center_m: [800, 800]  # [ours] the clustered start of the trajectory figure (Fig. 5)
     cluster_radius_m: 60          # [ours]
     min_separation_m: 20          # [ours] no UAV starts inside another's collision radius
-  max_speed_mps: 20      # [ours] a small multirotor's cruise speed
-  max_accel_mps2: 5      # [ours] about 0.5 g
+  max_speed_mps: 50      # [ours] a fast (racing-class) multirotor. The trips are 0.77 km on
+                         # average, 1.41 km at most: at 50 m/s that is about 150 (at most 290)
+                         # control rounds of 0.1 s. Training cost on a CPU grows with the rounds
+                         # per episode, and the value of arriving has to be bootstrapped back
+                         # over them: at 20 m/s episodes are 2.5x longer and SAC had not learnt
+                         # to arrive after the budget that suffices at 50 m/s.
+  max_accel_mps2: 25     # [ours] 2.5 g: full speed in 2 s, so an action acts almost like a
+                         # velocity command (at 5 m/s^2 every correction takes seconds)
   wind:
     model: gaussian      # [paper] "random wind perturbation"; its law is ours
     std_mps: 1.0         # [ours] gusts of about 1 m/s per axis
     tau_s: 5.0           # [ours] used by the ou model only
   arrival_radius_m: 20   # [ours] "within reach of the destination"
   collision_radius_m: 10 # [ours] two rotor spans plus margin
-  horizon_s: 200         # [ours] three times the straight-line travel time at full speed
+  horizon_s: 45          # [ours] 1.5x the slowest straight trip (1414 m at 50 m/s plus 2 s
+                         # to reach full speed): room for detours, and failing episodes end soon
   substep_s: 0.1         # [ours] integration step; the co-simulation hands intervals up to 1 s
   reward:
     goal_cap: 1.0        # [paper] r_g = 1
-    distance_unit_m: 1.0 # [paper] distances in metres inside the ^-0.5 terms
+    distance_unit_m: 20  # [ours] distances in units of 20 m (= arrival_radius_m) inside the
+                         # paper's ^-0.5 terms: r+ = min((d / 20 m)^-0.5, r_g) reaches r_g = 1
+                         # exactly on the arrival circle, and hovering outside it always earns
+                         # less than the r_g per round a landed UAV earns forever (a unit above
+                         # the arrival radius would make hovering inside d < unit as good as
+                         # arriving). It scales r+ and r- alike (sqrt(unit)). Measured at equal
+                         # updates, 20 m learnt fastest (1 m and 5 m: arrivals stayed at a few
+                         # per cent after 5-7k updates; 20 m: 90 % after 13k).
+                         # Note on the paper's reward: r+ and r- have the same power law, so for
+                         # UAVs converging on one corner r- cancels most of r+ far from the goal
+                         # (net reward ~0 there) and the learning signal is the discounted value
+                         # of arriving (see training.gamma and agents/sac.py).
     collision_weight: 1.0      # [paper] r- enters with weight 1/N (the 1/N is in the formula)
     min_distance_m: 1.0        # [ours] guard of the ^-0.5 singularity
 
@@ -75,18 +93,31 @@ control:
 message:
   dtype: float32         # [paper] 32-bit floats
 
-training:
-  episodes: 1000         # [paper] Fig. 4 spans about 1000 episodes
-  n_envs: 16             # [ours] environments stepped as one batch
-  batch_size: 256        # [ours]
-  buffer_size: 200000    # [ours]
-  gamma: 0.99            # [ours]
-  tau: 0.005             # [ours] Polyak rate of the target V
-  lr: 3.0e-4             # [ours] Haarnoja et al. 2018
-  entropy: auto          # [ours] lambda tuned to a target entropy
-  updates_per_step: 1
-  warmup_steps: 1000
-  checkpoint_every: 50
+training:                # multi-agent SAC (agents/sac.py), perfect channel, 0.1 s interval
+  episodes: 3000         # [ours] 64 environments x 3000 episodes: about 21k updates. ISHA_3
+                         # passes 90 % arrivals after about 1900 episodes (cosim/policies/README.md)
+  n_envs: 64             # [ours] environments stepped as one batch: 64 joint transitions per
+                         # update. Updates are the cost on a CPU (an env step of all 64 costs a
+                         # few % of one update); many environments give each update more fresh
+                         # data and more of the rare arrivals (16 envs: 1 % arrivals after 3k
+                         # updates; 64 envs: 6 % after 1.5k)
+  batch_size: 256        # [ours] Haarnoja et al. 2018
+  buffer_size: 400000    # [ours] the last ~6000 batched steps (about 70 rounds of 64 episodes)
+  gamma: 0.99            # [ours] an arrival (value r_g / (1 - gamma) = 100) is visible ~100
+                         # rounds (500 m) ahead; 0.98 learnt slower, 0.995 no faster
+  tau: 0.05              # [ours] Polyak rate of the target V. The value of arriving travels
+                         # one round back per target lag (1 / tau updates); 0.005-0.01 (the
+                         # usual values) made that the bottleneck
+  lr: 1.0e-3             # [ours] every network and message module (3e-4 in Haarnoja et al.;
+                         # small networks tolerate more, and updates are what we are short of)
+  entropy: auto          # [ours] lambda tuned to the target entropy -dim(action) = -2
+  entropy_init: 0.1      # [ours] the rewards are <= 1 per round, so lambda = 1 would drown them
+  entropy_lr: 3.0e-4     # [ours] slower than lr: at 1e-3 lambda collapsed before any arrival
+  updates_per_step: 1    # [ours] one update per batched env step (64 transitions)
+  warmup_steps: 20000    # [ours] uniform random actions for the first 20000 transitions
+  checkpoint_every: 64   # [ours] episodes between checkpoints (the replay buffer makes them
+                         # ~90 MB; an interrupted run loses at most one interval)
+  threads: 0             # [ours] all cores; the shipped policies were trained with --threads 1
 
 evaluation:
   episodes: 10

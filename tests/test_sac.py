@@ -224,3 +224,37 @@ def test_replay_ring_and_state():
         assert torch.equal(x, y)
     with pytest.raises(ValueError, match="empty"):
         ReplayBuffer(3, 2, 4, 2).sample(1)
+
+
+@pytest.mark.parametrize("method", ["mha3", "isha3", "isha1"])
+def test_stacked_messages_gradients_equal_the_bank(method):
+    torch.manual_seed(4)
+    n = 4
+    bank = HelperBank(method, n)
+    msg = StackedMessages(bank)
+    kinds = ("q1", "v")
+    x = torch.randn(len(kinds) * n, 5, 63, requires_grad=True)
+    w = torch.randn(len(kinds) * n, 5, bank.message_dim)
+    grads = []
+    for fn in (lambda: msg(kinds, x), lambda: _bank_reference(bank, kinds, x, n)):
+        bank.zero_grad(set_to_none=True)
+        x.grad = None
+        (fn() * w).sum().backward()
+        grads.append([x.grad.clone()] + [p.grad.clone() for p in bank.parameters()
+                                          if p.grad is not None])
+    assert len(grads[0]) == len(grads[1]) > 1
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_attention_kernels_gradcheck():
+    from torch.autograd import gradcheck
+
+    from helper.batched import _Relevance, _WeightedSum
+
+    g = torch.Generator().manual_seed(0)
+    q, k = (torch.randn(2, 5, 3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+            for _ in range(2))
+    a = torch.randn(2, 3, 3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    assert gradcheck(_Relevance.apply, (q, k))
+    assert gradcheck(_WeightedSum.apply, (a, q))

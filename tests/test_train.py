@@ -126,6 +126,19 @@ def test_existing_checkpoint_needs_resume_and_must_match(smoke_run, tmp_path):
         train(_scn(), "isha1", tmp_path, episodes=20, resume=True, threads=1, progress=False)
 
 
+def test_resume_can_train_longer_with_other_bookkeeping(smoke_run, tmp_path):
+    import shutil
+
+    out, _ = smoke_run
+    shutil.copytree(out, tmp_path / "run")
+    summary = train(_scn("training.checkpoint_every=3", "training.episodes=99"), "isha1",
+                    tmp_path / "run", episodes=20, resume=True, threads=1, progress=False)
+    assert summary["episodes"] == 20
+    assert list(pd.read_csv(tmp_path / "run" / LOG)["episode"]) == list(range(1, 21))
+    manifest = json.loads((tmp_path / "run" / MANIFEST).read_text())
+    assert manifest["resumed"][0]["episode"] == 16
+
+
 def test_evaluate_policy_metrics(smoke_run):
     out, _ = smoke_run
     result = evaluate_policy(_scn(), Policy.load(out / POLICY), episodes=3)
