@@ -20,12 +20,9 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import platform
-import subprocess
 import sys
 import time
 from datetime import datetime, timezone
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +31,7 @@ import numpy as np
 from . import scenario as scn_mod
 from .atomic import write_csv_atomic, write_json_atomic, write_parquet_atomic, write_text_atomic
 from .policy import Policy, load_shipped, shipped_path
+from .provenance import git_revision, versions
 from .runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
 from .trace import LINK_FIELDS
 
@@ -46,9 +44,6 @@ EPISODE_COLUMNS = (
     "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype", "transport",
     "lost_ul", "lost_dl", "lost_act", "drops",
 )
-_PACKAGES = ("uav-cosim", "numpy", "torch", "eclipse-zenoh", "simpy", "mcap", "pandas", "pyarrow",
-             "pydantic", "rich")
-
 
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
@@ -56,30 +51,6 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def _versions() -> dict[str, str | None]:
-    out: dict[str, str | None] = {"python": platform.python_version()}
-    for name in _PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
-def _git_revision() -> dict[str, Any] | None:
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
-                             text=True, timeout=5)
-        if rev.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=here, capture_output=True, text=True, timeout=5)
-        return {"commit": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
-    except (OSError, subprocess.SubprocessError):
-        return None
 
 
 def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
@@ -238,8 +209,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
             "policy": {"path": str(ppath), "sha256": _sha256(ppath),
                        "trained": policy.meta.get("trained")},
             "seed": scn.seed, "episodes_requested": episodes, "transport": transport,
-            "listen": list(options.listen), "trace": trace, "versions": _versions(),
-            "git": _git_revision(), "command": list(command if command is not None else sys.argv),
+            "listen": list(options.listen), "trace": trace, "versions": versions(),
+            "git": git_revision(), "command": list(command if command is not None else sys.argv),
             "started_utc": started.isoformat(), "wall_time_s": time.perf_counter() - t0,
             "interrupted": interrupted,
             "episode_seed_rule": "numpy SeedSequence([scenario.seed, episode]).generate_state(1)",

@@ -30,6 +30,7 @@ import pandas as pd
 
 from . import scenario as scn_mod
 from .atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
+from .provenance import git_revision, versions
 
 CELL_MARKER = "cell.json"
 
@@ -290,6 +291,8 @@ def run_sweep(
         "backend": backend,
         "jobs": jobs,
         "command": command,
+        "versions": versions(),
+        "git": git_revision(),
         "wall_s": time.time() - t0,
     })
     return SweepOutcome(cells, ran, skipped, failed, results_path, time.time() - t0)

@@ -44,13 +44,10 @@ import io
 import json
 import math
 import os
-import platform
 import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +60,7 @@ from helper.batched import StackedMessages
 
 from .atomic import write_bytes_atomic, write_csv_atomic, write_json_atomic
 from .policy import Policy
+from .provenance import git_revision, versions
 from .scenario import Scenario, ScenarioError
 from .world import World, WorldParams
 
@@ -157,28 +155,6 @@ def training_hash(scn: Scenario) -> str:
     for key in RESUME_FREE_TRAINING_KEYS:
         data["training"].pop(key, None)
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
-
-
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("uav-cosim", "torch", "numpy", "pydantic", "pandas"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:  # pragma: no cover
-            out[pkg] = "not installed"
-    return out
-
-
-def _git_revision() -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        out = subprocess.run(
-            ["git", "describe", "--always", "--dirty", "--abbrev=40"],
-            cwd=here, capture_output=True, text=True, timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 class Trainer:
@@ -457,7 +433,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         path = self.out / MANIFEST
         entry = {"command": command, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                 "git_revision": _git_revision(), "versions": _versions(),
+                 "git_revision": git_revision(), "versions": versions(),
                  "threads": torch.get_num_threads()}
         if resumed and path.exists():
             manifest = json.loads(path.read_text())
