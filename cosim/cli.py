@@ -184,10 +184,14 @@ def cmd_run(args) -> int:
 def _add_run_parser(sub) -> None:
     p = sub.add_parser(
         "run", help="fly a scenario over the emulated links (nodes on zenoh) and write traces",
-        description="Run the base configuration of a scenario with the shipped policy of its "
-                    "method (or --policy): agents and helper as zenoh nodes, links timed by the "
-                    "SimPy emulator. Writes episodes.csv, messages.parquet, energy.csv, "
-                    "traces/*.mcap, manifest.json and report.md into DIR.")
+        description="Fly a scenario with the shipped policy of its method (or --policy): "
+                    "agents and helper as zenoh nodes, every transfer timed by the SimPy link "
+                    "emulator. A sweep block is expanded into cells (run --jobs at a time, "
+                    "locally or on Ray) written to DIR/cells/*, combined in "
+                    "DIR/results.parquet and reported in DIR/report.md; --no-sweep runs the "
+                    "base configuration alone. Each configuration writes episodes.csv, "
+                    "messages.parquet, energy.csv, traces/*.mcap, manifest.json and report.md. "
+                    "Without SCENARIO: the paper's power sweep.")
     p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
                    help="scenario YAML file (default: the embedded paper scenario)")
     p.add_argument("--out", default=None, metavar="DIR",
