@@ -5,8 +5,9 @@ fixed control interval ``control.training_interval_s`` and every message deliver
 (the co-simulated evaluation over emulated links is ``cosim run``). Actions are deterministic
 (the mode of each actor's Gaussian, squashed). Start configurations and wind come from a
 generator seeded with ``seed + EVAL_SEED_OFFSET``, a stream training never uses (training
-derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.train`), so the starts are
-held out: continuous random positions, never the ones trained on.
+derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.train`, and selects its
+best checkpoint on ``seed + VALIDATION_SEED_OFFSET``), so the starts are held out: continuous
+random positions, neither trained on nor used for model selection.
 
 The metrics are those of DESIGN.md, pooled over the K episodes (:func:`cosim.world.summarize`).
 """
@@ -21,9 +22,11 @@ from .policy import Policy, load_shipped
 from .scenario import Scenario
 from .world import World, WorldParams, summarize
 
-__all__ = ["EVAL_SEED_OFFSET", "evaluate", "evaluate_policy", "JSON_KEYS"]
+__all__ = ["EVAL_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "evaluate", "evaluate_policy",
+           "JSON_KEYS"]
 
 EVAL_SEED_OFFSET = 7_777_777
+VALIDATION_SEED_OFFSET = 5_555_555  # checkpoint selection during training: not the test starts
 JSON_KEYS = (
     "arrived_fraction",
     "collision_risk",
@@ -40,9 +43,11 @@ def evaluate_policy(
     policy: Policy,
     episodes: int | None = None,
     seed: int | None = None,
+    offset: int | None = None,
 ) -> dict[str, Any]:
     """Fly ``policy`` on ``scn`` for ``episodes`` held-out starts; the summary dict
-    (:data:`JSON_KEYS`)."""
+    (:data:`JSON_KEYS`). The starts come from seed ``seed + offset`` (default
+    :data:`EVAL_SEED_OFFSET`; training's validation uses :data:`VALIDATION_SEED_OFFSET`)."""
     k = int(scn.evaluation.episodes if episodes is None else episodes)
     if k < 1:
         raise ValueError(f"--episodes: must be >= 1, got {k}")
@@ -53,7 +58,7 @@ def evaluate_policy(
             f"for {policy.num_uavs}"
         )
     base = int(scn.seed if seed is None else seed)
-    gen = torch.Generator().manual_seed(base + EVAL_SEED_OFFSET)
+    gen = torch.Generator().manual_seed(base + (EVAL_SEED_OFFSET if offset is None else offset))
     world = World(params, n_envs=k)
     obs = world.reset(gen)
     dt = float(scn.control.training_interval_s)

@@ -174,6 +174,11 @@ class TrainingConfig(_Section):
     threads: Annotated[int, Field(ge=0, le=1024)] = Field(
         0, description="torch threads for training (0: every core this process may use)"
     )
+    validation_episodes: Annotated[int, Field(ge=0)] = Field(
+        0,
+        description="deterministic validation episodes at every checkpoint (own seed stream); "
+        "the best policy so far is kept as policy_best.pt (0: off)",
+    )
 
 
 class EvaluationConfig(_Section):

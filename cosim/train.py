@@ -70,6 +70,7 @@ CHECKPOINT_FORMAT = "uav-cosim-checkpoint/1"
 CHECKPOINT, POLICY, LOG, CURVE, MANIFEST = (
     "checkpoint.pt", "policy.pt", "episodes.csv", "curve.png", "manifest.json"
 )
+BEST, VALIDATION = "policy_best.pt", "validation.csv"
 STAT_KEYS = ("q_loss", "v_loss", "pi_loss", "entropy", "alpha", "q_mean")
 LOG_COLUMNS = (
     "episode", "env_steps", "reward", "collision_risk", "arrived_fraction",
@@ -138,7 +139,7 @@ def _sac_config(scn: Scenario) -> SACConfig:
 
 
 RESUME_FREE_KEYS = ("name", "description", "evaluation", "sweep", "radio", "message")
-RESUME_FREE_TRAINING_KEYS = ("episodes", "checkpoint_every", "threads")
+RESUME_FREE_TRAINING_KEYS = ("episodes", "checkpoint_every", "threads", "validation_episodes")
 
 
 def training_hash(scn: Scenario) -> str:
@@ -207,6 +208,8 @@ class Trainer:
         self.env_steps = 0
         self.wall_s = 0.0
         self.rows: list[dict[str, Any]] = []
+        self.validation: list[dict[str, Any]] = []  # one row per validated checkpoint
+        self.best: dict[str, Any] | None = None  # the best validated checkpoint so far
         self._stop = False
         self.on_step: Callable[[Trainer], None] | None = None  # test hook, after every env step
 
@@ -320,7 +323,7 @@ class Trainer:
             # a clean stop (end of an env step) is saved; a hard abort may have hit the middle
             # of a step, so the last periodic checkpoint stands
             if self._stop and not isinstance(exc, _HardAbort):
-                self.save()
+                self.save(validate=False)
             raise
         finally:
             _restore_sigint(old_handler)
@@ -347,17 +350,44 @@ class Trainer:
         if self.rows:
             write_csv_atomic(self.rows, self.out / LOG, columns=list(LOG_COLUMNS))
 
-    def save(self) -> None:
-        """Checkpoint, execution-only policy and learning curve, each written atomically."""
+    def save(self, validate: bool = True) -> None:
+        """Checkpoint, execution-only policy and learning curve, each written atomically.
+
+        With ``training.validation_episodes`` > 0 (and ``validate``), the policy is first flown
+        deterministically from that many starts of the validation stream; the best so far (most
+        arrivals, then least collision risk, then shortest mean travel time) is written to
+        ``policy_best.pt``. A Ctrl-C save skips it (the next periodic checkpoint validates)."""
         self.out.mkdir(parents=True, exist_ok=True)
+        self.policy.meta.update({"episodes": self.episode, "updates": self.updates})
+        k = int(self.scn.training.validation_episodes)
+        fresh = not self.validation or self.validation[-1]["episode"] != self.episode
+        if validate and k and fresh:
+            self._validate(k)
         buf = io.BytesIO()
         torch.save(self.state_dict(), buf)
         write_bytes_atomic(self.out / CHECKPOINT, buf.getvalue())
-        self.policy.meta.update({"episodes": self.episode, "updates": self.updates})
         self.policy.save(self.out / POLICY, execution_only=True)
         self._write_log()
         if self.rows:
-            plot_curves(self.rows, self.out / CURVE, f"{self.method} on {self.scn.name}")
+            plot_curves(self.rows, self.out / CURVE, f"{self.method} on {self.scn.name}",
+                        self.validation)
+
+    def _validate(self, k: int) -> None:
+        from .evaluate import VALIDATION_SEED_OFFSET, evaluate_policy
+
+        res = evaluate_policy(self.scn, self.policy, episodes=k, seed=self.seed,
+                              offset=VALIDATION_SEED_OFFSET)
+        row = {"episode": self.episode, "updates": self.updates, "wall_s": round(self.wall_s, 3),
+               **res}
+        self.validation.append(row)
+        key = [res["arrived_fraction"], -res["collision_risk"], -res["travel_time_mean_s"]]
+        if self.best is None or key > list(self.best["key"]):
+            self.best = {**row, "key": key}
+            meta_before = dict(self.policy.meta)
+            self.policy.meta["validation"] = dict(row)
+            self.policy.save(self.out / BEST, execution_only=True)
+            self.policy.meta = meta_before
+        write_csv_atomic(self.validation, self.out / VALIDATION)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -370,6 +400,7 @@ class Trainer:
             "env_steps": self.env_steps,
             "wall_s": self.wall_s,
             "rows": list(self.rows),
+            "validation": {"rows": list(self.validation), "best": self.best},
             "policy": self.policy.to_state(),
             "learner": self.learner.state_dict(),
             "replay": self.buffer.state_dict(),
@@ -411,6 +442,9 @@ class Trainer:
         self.env_steps = int(state["env_steps"])
         self.wall_s = float(state["wall_s"])
         self.rows = [dict(r) for r in state["rows"]]
+        val = state.get("validation") or {"rows": [], "best": None}
+        self.validation = [dict(r) for r in val["rows"]]
+        self.best = None if val["best"] is None else dict(val["best"])
         eps = state["episodes"]
         self.launched = int(eps["launched"])
         self.running = eps["running"].clone()
@@ -548,8 +582,14 @@ def _restore_sigint(old: Any) -> None:
 
 
 # ---------------------------------------------------------------------------- curves
-def plot_curves(rows: list[dict[str, Any]], path: str | Path, title: str) -> None:
-    """Reward, arrived fraction and collision risk per episode (with a moving average)."""
+def plot_curves(
+    rows: list[dict[str, Any]],
+    path: str | Path,
+    title: str,
+    validation: list[dict[str, Any]] | None = None,
+) -> None:
+    """Reward, arrived fraction and collision risk per episode (with a moving average), and
+    the deterministic validation results at the checkpoints (dots) when there are any."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -578,7 +618,11 @@ def plot_curves(rows: list[dict[str, Any]], path: str | Path, title: str) -> Non
     ):
         vals = [r[key] for r in rows]
         ax.plot(ep, vals, lw=0.5, alpha=0.35, color="tab:blue")
-        ax.plot(ep, smooth(vals), lw=1.5, color="tab:blue")
+        ax.plot(ep, smooth(vals), lw=1.5, color="tab:blue", label="training (stochastic)")
+        if validation and key != "reward":
+            ax.plot([r["episode"] for r in validation], [r[key] for r in validation], ".",
+                    ms=4, color="tab:orange", label="validation (deterministic)")
+            ax.legend(loc="best", fontsize=7)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("episode")

@@ -57,14 +57,31 @@ def _fast_tanh(x: Tensor) -> Tensor:
     return torch.sigmoid(2.0 * x) * 2.0 - 1.0
 
 
+class _RMSNorm(torch.autograd.Function):
+    """``y / sqrt(mean_D(y^2) + eps)`` over dim 2 of ``(S, M, D, R)`` (the rows are already
+    centred), with its backward in three passes instead of autograd's eight."""
+
+    @staticmethod
+    def forward(ctx, y: Tensor) -> Tensor:
+        r = torch.rsqrt(y.square().mean(dim=2, keepdim=True) + _EPS)
+        out = y * r
+        ctx.save_for_backward(out, r)
+        return out
+
+    @staticmethod
+    def backward(ctx, g: Tensor):
+        out, r = ctx.saved_tensors
+        proj = torch.linalg.vecdot(g, out, dim=2).unsqueeze(2).div_(out.shape[2])
+        return (g - out * proj).mul_(r)
+
+
 def _project_normalized(w: Tensor, x_t: Tensor, n_maps: int, d: int) -> Tensor:
     """Normalized linear maps: ``w`` ``(S, D_in, n_maps, D)``, ``x_t`` ``(S, D_in, R)`` ->
     ``(S, n_maps, D, R)``, each column layer-normalized over D (no parameters)."""
     w_c = w - w.mean(dim=-1, keepdim=True)  # centering folded into the map
     s = w.shape[0]
     y = torch.bmm(w_c.reshape(s, w.shape[1], n_maps * d).transpose(1, 2), x_t)
-    y = y.view(s, n_maps, d, -1)
-    return y * torch.rsqrt(y.square().mean(dim=2, keepdim=True) + _EPS)
+    return _RMSNorm.apply(y.view(s, n_maps, d, -1))
 
 
 def _rel(q: Tensor, k: Tensor) -> Tensor:
@@ -226,7 +243,9 @@ class StackedMessages:
             alpha = torch.softmax(logits, dim=-2)  # (S, N, N, B)
             outs.append(_weighted_sum(alpha, u[:, c], n))  # (S, sub, N, B)
             if c + 1 < k_it:
-                top = logits.detach().argmax(dim=-2, keepdim=True)
+                # max(dim).indices: the first maximum, as argmax (and as helper.attention), but
+                # torch's CPU argmax over a middle dimension is ~30x slower
+                top = logits.detach().max(dim=-2, keepdim=True).indices
                 logits = logits.scatter(-2, top, float("-inf"))
         z = _fast_tanh(torch.stack(outs, dim=1)) if first.activation == "tanh" else torch.relu(
             torch.stack(outs, dim=1)

@@ -94,8 +94,9 @@ message:
   dtype: float32         # [paper] 32-bit floats
 
 training:                # multi-agent SAC (agents/sac.py), perfect channel, 0.1 s interval
-  episodes: 3000         # [ours] 64 environments x 3000 episodes: about 21k updates. ISHA_3
-                         # passes 90 % arrivals after about 1900 episodes (cosim/policies/README.md)
+  episodes: 5000         # [ours] 64 environments x 5000 episodes: about 30k updates (the
+                         # episodes get shorter as the UAVs learn to arrive); the learning curves
+                         # of the shipped policies are in cosim/policies/README.md
   n_envs: 64             # [ours] environments stepped as one batch: 64 joint transitions per
                          # update. Updates are the cost on a CPU (an env step of all 64 costs a
                          # few % of one update); many environments give each update more fresh
@@ -118,6 +119,11 @@ training:                # multi-agent SAC (agents/sac.py), perfect channel, 0.1
   checkpoint_every: 64   # [ours] episodes between checkpoints (the replay buffer makes them
                          # ~90 MB; an interrupted run loses at most one interval)
   threads: 0             # [ours] all cores; the shipped policies were trained with --threads 1
+  validation_episodes: 50  # [ours] at every checkpoint the policy flies 50 validation starts
+                         # (deterministic, a seed stream of its own, neither the training nor the
+                         # `cosim evaluate` starts); the best is kept as policy_best.pt. SAC's
+                         # policy still swings by a few % of arrivals from one checkpoint to the
+                         # next late in training, so the last checkpoint is not the best one
 
 evaluation:
   episodes: 10

@@ -250,7 +250,7 @@ def test_stacked_messages_gradients_equal_the_bank(method):
 def test_attention_kernels_gradcheck():
     from torch.autograd import gradcheck
 
-    from helper.batched import _Relevance, _WeightedSum
+    from helper.batched import _Relevance, _RMSNorm, _WeightedSum
 
     g = torch.Generator().manual_seed(0)
     q, k = (torch.randn(2, 5, 3, 4, generator=g, dtype=torch.float64, requires_grad=True)
@@ -258,3 +258,16 @@ def test_attention_kernels_gradcheck():
     a = torch.randn(2, 3, 3, 4, generator=g, dtype=torch.float64, requires_grad=True)
     assert gradcheck(_Relevance.apply, (q, k))
     assert gradcheck(_WeightedSum.apply, (a, q))
+    y = torch.randn(2, 3, 5, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    assert gradcheck(_RMSNorm.apply, (y,))
+
+
+def test_isha_ties_eliminate_the_lowest_index_like_the_bank():
+    torch.manual_seed(5)
+    n = 4
+    bank = HelperBank("isha3", n)
+    x = torch.randn(n, 3, 63)
+    x[2] = x[1]  # agents 1 and 2 identical: exact ties in every query's relevance
+    got = StackedMessages(bank)(("policy",), x)
+    torch.testing.assert_close(got, _bank_reference(bank, ("policy",), x, n), rtol=1e-5,
+                               atol=2e-6)

@@ -16,7 +16,7 @@ import torch
 from cosim import scenario as scn_mod
 from cosim.evaluate import JSON_KEYS, evaluate_policy
 from cosim.policy import Policy
-from cosim.train import CHECKPOINT, LOG, MANIFEST, POLICY, Trainer, train
+from cosim.train import BEST, CHECKPOINT, LOG, MANIFEST, POLICY, VALIDATION, Trainer, train
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "scenarios" / "smoke.yaml"
@@ -24,7 +24,7 @@ SMOKE = ROOT / "scenarios" / "smoke.yaml"
 FAST = [
     "world.horizon_s=5", "training.n_envs=4", "training.batch_size=64",
     "training.warmup_steps=100", "training.checkpoint_every=4", "training.lr=1e-3",
-    "training.buffer_size=5000",
+    "training.buffer_size=5000", "training.validation_episodes=2",
 ]
 
 
@@ -47,7 +47,7 @@ def smoke_run(tmp_path_factory):
 def test_smoke_run_learns_and_writes_everything(smoke_run):
     out, summary = smoke_run
     assert summary["episodes"] == 16 and summary["updates"] > 150
-    for name in (CHECKPOINT, POLICY, LOG, MANIFEST, "curve.png"):
+    for name in (CHECKPOINT, POLICY, LOG, MANIFEST, "curve.png", BEST, VALIDATION):
         assert (out / name).exists(), name
     log = pd.read_csv(out / LOG)
     assert list(log["episode"]) == list(range(1, 17))
@@ -62,6 +62,10 @@ def test_smoke_run_learns_and_writes_everything(smoke_run):
     assert manifest["versions"]["torch"] and manifest["command"] == ["test"]
     ckpt = torch.load(out / CHECKPOINT, weights_only=True)  # plain data only
     assert ckpt["episode"] == 16
+    val = pd.read_csv(out / VALIDATION)
+    assert list(val["episode"]) == [4, 8, 12, 16]
+    best = Policy.load(out / BEST)
+    assert best.meta["validation"]["episode"] in set(val["episode"])
 
 
 def test_policy_file_acts_like_the_trained_networks(smoke_run, tmp_path):
@@ -108,6 +112,8 @@ def test_resume_after_interruption_is_exact(smoke_run, tmp_path):
                     progress=False)
     assert summary["episodes"] == 16
     pd.testing.assert_frame_equal(_rows(tmp_path), _rows(out))
+    val = [pd.read_csv(p / VALIDATION).drop(columns=["wall_s"]) for p in (tmp_path, out)]
+    pd.testing.assert_frame_equal(*val)
     a = torch.load(tmp_path / CHECKPOINT, weights_only=True)["policy"]["agents"]
     b = torch.load(out / CHECKPOINT, weights_only=True)["policy"]["agents"]
     assert all(torch.equal(a[k], b[k]) for k in a)
