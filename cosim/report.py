@@ -142,8 +142,11 @@ def clustered_rollout(scn, policy, seed: int = 0) -> dict:
 
 # ---------------------------------------------------------------------------- statistics
 def seed_bands(df: pd.DataFrame, x: str, y: str) -> pd.DataFrame:
-    """Per (method, x): mean over seeds of the per-seed mean of y, and a 95% t-interval."""
-    per_seed = df.groupby(["method", x, "seed"], as_index=False)[y].mean()
+    """Per (method, x): mean over scenario seeds of the per-seed mean of y, and a 95%
+    t-interval over those seeds (`scenario_seed`; `seed` where that column is absent)."""
+    seed = "scenario_seed" if "scenario_seed" in df.columns else "seed"
+    per_seed = df.groupby(["method", x, seed], as_index=False)[y].mean().rename(
+        columns={seed: "seed"})
     rows = []
     for (method, xv), g in per_seed.groupby(["method", x]):
         vals = g[y].to_numpy(dtype=float)
@@ -198,7 +201,7 @@ def fig_versus(ep: pd.DataFrame, x: str, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[2].set_yscale("log")
     axes[0].legend()
-    n_seeds = ep["seed"].nunique()
+    n_seeds = ep["scenario_seed" if "scenario_seed" in ep.columns else "seed"].nunique()
     fig.suptitle(f"versus {xlabel} (mean over {n_seeds} seed(s); band: 95% over seeds)")
     return _save(fig, path)
 

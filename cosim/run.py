@@ -38,12 +38,14 @@ from .trace import LINK_FIELDS
 __all__ = ["run_command", "run_scenario", "episode_row", "write_outputs"]
 
 EPISODE_COLUMNS = (
-    "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "seed",
+    "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "scenario_seed", "seed",
     "travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",
     "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction", "stale_dl_fraction",
     "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype", "transport",
     "lost_ul", "lost_dl", "lost_act", "drops",
 )
+# "seed" is the episode's own seed (derived from scenario_seed and the episode index).
+
 
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
@@ -58,7 +60,7 @@ def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
     return {
         "episode": res.index, "method": scn.method,
         "ul_power_dbm": scn.radio.uplink.power_dbm, "dl_power_dbm": scn.radio.downlink.power_dbm,
-        "bandwidth_hz": scn.radio.bandwidth_hz, "seed": res.seed,
+        "bandwidth_hz": scn.radio.bandwidth_hz, "scenario_seed": scn.seed, "seed": res.seed,
         "travel_time_mean_s": s["travel_time_mean_s"], "travel_time_max_s": s["travel_time_max_s"],
         "arrived_fraction": s["arrived_fraction"], "collision_risk": s["collision_risk"],
         "collision_events": s["collision_events"], "rounds": res.rounds,

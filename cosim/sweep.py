@@ -329,7 +329,8 @@ def combine(out: Path, cells: list[Cell]) -> Path | None:
         df = pd.read_csv(path)
         df.insert(0, "cell_id", c.cell_id)
         for key, value in c.overrides.items():
-            df[key] = value
+            # a swept key that names an episode column (seed) keeps both: sweep.<key>
+            df[f"sweep.{key}" if key in df.columns else key] = value
         frames.append(df)
     if not frames:
         return None
