@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import platform
 import subprocess
+import sys
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -37,3 +38,8 @@ def git_revision() -> dict[str, Any] | None:
         return {"commit": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+def command_line() -> list[str]:
+    """The command as the user typed it: `cosim ...` (no machine path of the interpreter)."""
+    return ["cosim", *sys.argv[1:]]

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -31,7 +30,7 @@ import numpy as np
 from . import scenario as scn_mod
 from .atomic import write_csv_atomic, write_json_atomic, write_parquet_atomic, write_text_atomic
 from .policy import Policy, load_shipped, shipped_path
-from .provenance import git_revision, versions
+from .provenance import command_line, git_revision, versions
 from .runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
 from .trace import LINK_FIELDS
 
@@ -212,7 +211,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
                        "trained": policy.meta.get("trained")},
             "seed": scn.seed, "episodes_requested": episodes, "transport": transport,
             "listen": list(options.listen), "trace": trace, "versions": versions(),
-            "git": git_revision(), "command": list(command if command is not None else sys.argv),
+            "git": git_revision(),
+            "command": list(command if command is not None else command_line()),
             "started_utc": started.isoformat(), "wall_time_s": time.perf_counter() - t0,
             "interrupted": interrupted,
             "episode_seed_rule": "numpy SeedSequence([scenario.seed, episode]).generate_state(1)",

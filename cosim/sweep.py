@@ -30,7 +30,7 @@ import pandas as pd
 
 from . import scenario as scn_mod
 from .atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
-from .provenance import git_revision, versions
+from .provenance import command_line, git_revision, versions
 
 CELL_MARKER = "cell.json"
 
@@ -399,13 +399,13 @@ def sweep_command(args, scn: scn_mod.Scenario, source: str) -> int:
     options = {
         "episodes": args.episodes, "policy": args.policy, "policy_dir": args.policy_dir,
         "trace": not args.no_trace, "runtime": {"transport": args.transport},
-        "source": source, "command": list(sys.argv),
+        "source": source, "command": command_line(),
     }
     bar = SweepProgress(enabled=not args.quiet)
     try:
         outcome = run_sweep(scn, args.out, options=options, jobs=args.jobs, backend=args.backend,
                             address=args.address, resume=args.resume, only=args.only,
-                            progress=bar, command=list(sys.argv))
+                            progress=bar, command=command_line())
     finally:
         bar.stop()
     print(f"cosim run: {len(outcome.cells)} cell(s): {len(outcome.ran)} ran, "

@@ -45,7 +45,6 @@ import json
 import math
 import os
 import signal
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -60,7 +59,7 @@ from helper.batched import StackedMessages
 
 from .atomic import write_bytes_atomic, write_csv_atomic, write_json_atomic
 from .policy import Policy
-from .provenance import git_revision, versions
+from .provenance import command_line, git_revision, versions
 from .scenario import Scenario, ScenarioError
 from .world import World, WorldParams
 
@@ -658,5 +657,5 @@ def train(
     total = int(scn.training.episodes if episodes is None else episodes)
     if total < 1:
         raise ValueError(f"--episodes: must be >= 1, got {total}")
-    trainer.write_manifest(command if command is not None else list(sys.argv), resume)
+    trainer.write_manifest(command if command is not None else command_line(), resume)
     return trainer.run(total, progress=progress)
