@@ -86,7 +86,10 @@ def test_transport_does_not_change_the_physics(tmp_path, policy_file):
 def test_user_errors_exit_2(tmp_path, policy_file, capsys):
     out = str(tmp_path / "x")
     assert main(["run", SMOKE, "--out", out, "--quiet", "--no-sweep"]) == 2
-    assert "--policy" in capsys.readouterr().err  # no shipped policy for isha1 yet
+    # the shipped isha1 policy flies the paper's 4 UAVs; smoke has 3
+    assert "world.num_uavs" in capsys.readouterr().err
+    assert main(["run", SMOKE, "--out", out, "--quiet", "--no-sweep", "--set", "method=isha2"]) == 2
+    assert "--policy" in capsys.readouterr().err  # nothing shipped for isha2
     assert main(["run", SMOKE, "--out", out, "--policy", policy_file, "--quiet", "--no-sweep",
                  "--set", "method=mha3"]) == 2
     assert "method" in capsys.readouterr().err
