@@ -260,17 +260,19 @@ def fig_staleness(msg: pd.DataFrame, path: Path) -> Path:
 
 
 def fig_training(logs: dict[str, pd.DataFrame], path: Path, window: int = 20) -> Path:
-    """The paper's Fig. 4: reward and collision risk versus training episode."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    """The paper's Fig. 4: reward and collision risk versus training episode, plus the arrival
+    rate (the reward alone falls once UAVs learn to arrive: a landed UAV earns nothing more)."""
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
     for method in _ordered(logs):
         log = logs[method]
-        for ax, col in zip(axes, ("reward", "collision_risk"), strict=True):
+        for ax, col in zip(axes, ("reward", "collision_risk", "arrived_fraction"), strict=True):
             if col not in log:
                 continue
             smooth = log[col].rolling(window, min_periods=1).mean()
             ax.plot(log["episode"], smooth, label=_label(method), color=_style(method).get("color"))
     axes[0].set_ylabel(f"episode reward (rolling mean of {window})")
     axes[1].set_ylabel("collision risk")
+    axes[2].set_ylabel("arrived fraction")
     for ax in axes:
         ax.set_xlabel("training episode")
         ax.grid(alpha=0.3)
