@@ -738,6 +738,22 @@ class Runtime:
 
         k = 0
         interrupted = True
+        def phase(emu, k, pos, direction, buf, power, cap, rx_key, held, t_gen):
+            """Time one direction's transfers from the bytes received; forward each delivered
+            one at its simulated delivery time, where its receiver now holds it."""
+            uavs = sorted(buf)
+            transfers = make_transfers(
+                direction, k, channel.state(pos, power), [buf[m][0].payload_bits for m in uavs],
+                [buf[m][0].header_bits for m in uavs], power, cap, timed, uavs=uavs,
+                payloads=[buf[m][1] for m in uavs])
+
+            def deliver(t: Transfer):
+                bus.send(rx_key(t.uav), t.payload)
+                held.deliver(t.uav, b"", t_gen, t.t_deliver_s)
+
+            emu.run_phase(transfers, deliver)
+            return transfers
+
         try:
             while not bool(world.done[0]) and (max_rounds is None or k < max_rounds):
                 t_wall = clock()
@@ -761,18 +777,7 @@ class Runtime:
                 ul_buf = ep.buffers["ul"]
                 s1 = clock()
                 # 2. uplink phase
-                uavs = sorted(ul_buf)
-                link = channel.state(pos, ul_p)
-                ul_tr = make_transfers(
-                    "ul", k, link, [ul_buf[m][0].payload_bits for m in uavs],
-                    [ul_buf[m][0].header_bits for m in uavs], ul_p, ul_cap, timed, uavs=uavs,
-                    payloads=[ul_buf[m][1] for m in uavs])
-
-                def ul_deliver(t: Transfer, t_k=t_k):
-                    bus.send(keys.ul_rx(t.uav), t.payload)
-                    ul_held.deliver(t.uav, b"", t_k, t.t_deliver_s)
-
-                emu.run_phase(ul_tr, ul_deliver)
+                ul_tr = phase(emu, k, pos, "ul", ul_buf, ul_p, ul_cap, keys.ul_rx, ul_held, t_k)
                 t_ul = emu.now
                 mask = np.zeros(n, np.float32)
                 for t in ul_tr:
@@ -788,18 +793,7 @@ class Runtime:
                     self._await("att", {"att"}, _helper_name)
                 s3 = clock()
                 # 4. downlink phase; agents act on delivery
-                uavs = sorted(dl_buf)
-                link = channel.state(pos, dl_p)
-                dl_tr = make_transfers(
-                    "dl", k, link, [dl_buf[m][0].payload_bits for m in uavs],
-                    [dl_buf[m][0].header_bits for m in uavs], dl_p, dl_cap, timed, uavs=uavs,
-                    payloads=[dl_buf[m][1] for m in uavs])
-
-                def dl_deliver(t: Transfer, t_ul=t_ul):
-                    bus.send(keys.dl_rx(t.uav), t.payload)
-                    dl_held.deliver(t.uav, b"", t_ul, t.t_deliver_s)
-
-                emu.run_phase(dl_tr, dl_deliver)
+                dl_tr = phase(emu, k, pos, "dl", dl_buf, dl_p, dl_cap, keys.dl_rx, dl_held, t_ul)
                 t_dl = emu.now
                 got_dl = {t.uav for t in dl_tr if t.delivered}
                 stale_dl += n - len(got_dl)
