@@ -468,6 +468,18 @@ def _entity(ns: int, ent_id: str, *, metadata: dict | None = None, **prims: list
 # writer
 
 
+def _required(record: Mapping[str, Any], converters) -> dict[str, Any]:
+    """The required fields of a record, converted; a missing one raises KeyError(<name>)."""
+    msg = {}
+    for key, conv in converters:
+        try:
+            v = record[key]
+        except KeyError:
+            raise KeyError(key) from None
+        msg[key] = conv(v, key)
+    return msg
+
+
 class TraceWriter:
     """Write a uav-cosim trace to ``path`` (an ``.mcap`` file), atomically.
 
@@ -587,13 +599,7 @@ class TraceWriter:
 
         A missing field raises ``KeyError(<name>)``; an unknown one ``ValueError``; a wrongly
         typed one ``TypeError``; ``delivered`` must agree with ``t_deliver_s`` being set."""
-        msg = {}
-        for key, conv in _LINK_CONVERTERS:
-            try:
-                v = record[key]
-            except KeyError:
-                raise KeyError(key) from None
-            msg[key] = conv(v, key)
+        msg = _required(record, _LINK_CONVERTERS)
         if len(record) != len(_LINK_KEYSET):
             extra = sorted(str(k) for k in record if k not in _LINK_KEYSET)
             raise ValueError(f"/link record has unknown fields {extra}; allowed: {LINK_FIELDS}")
@@ -613,13 +619,7 @@ class TraceWriter:
 
     def round(self, record: Mapping[str, Any]) -> None:
         """One /round record: :data:`ROUND_FIELDS` plus optional extra numeric fields."""
-        msg = {}
-        for key, (conv, _) in _ROUND_SPEC.items():
-            try:
-                v = record[key]
-            except KeyError:
-                raise KeyError(key) from None
-            msg[key] = conv(v, key)
+        msg = _required(record, ((k, c) for k, (c, _) in _ROUND_SPEC.items()))
         for key, v in record.items():
             if key not in msg:
                 if not isinstance(key, str):
@@ -633,13 +633,7 @@ class TraceWriter:
 
     def drop(self, record: Mapping[str, Any]) -> None:
         """One /drops record: ``t_s, key, reason, bytes`` (+ optional scalar extras)."""
-        msg = {}
-        for key, (conv, _) in _DROP_SPEC.items():
-            try:
-                v = record[key]
-            except KeyError:
-                raise KeyError(key) from None
-            msg[key] = conv(v, key)
+        msg = _required(record, ((k, c) for k, (c, _) in _DROP_SPEC.items()))
         for key, v in record.items():
             if key not in msg:
                 msg[str(key)] = _scalar_extra(v, str(key))
