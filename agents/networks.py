@@ -46,16 +46,32 @@ _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 # --------------------------------------------------------------------------------------------
 
 
+def stacked_affine(h: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """``h @ weight + bias`` in the agent-major layout: ``h`` ``(R, M, in)`` with ``R`` a
+    multiple of the ``k`` weight sets ``(k, in, out)``; each weight set serves ``R / k``
+    consecutive rows (one per agent: per-agent weights; N: one set shared by N agents, then a
+    single large product of ``N*M`` rows, which runs far closer to the machine's matmul peak)."""
+    k = weight.shape[0]
+    if h.shape[0] == k:
+        return torch.bmm(h, weight) if bias is None else torch.baddbmm(bias, h, weight)
+    rows, m = h.shape[0], h.shape[1]
+    flat = h.reshape(k, (rows // k) * m, h.shape[2])
+    out = torch.bmm(flat, weight) if bias is None else torch.baddbmm(bias, flat, weight)
+    return out.view(rows, m, weight.shape[2])
+
+
 class StackedLinear(nn.Module):
     """N independent linear layers evaluated with one ``baddbmm``.
 
     ``weight`` has shape ``(N, in, out)`` and ``bias`` ``(N, 1, out)``; agent k computes
     ``x @ weight[k] + bias[k]``, i.e. ``weight[k].T`` is the weight of an equivalent
     ``nn.Linear(in, out)``. Each agent is initialised like ``nn.Linear`` (kaiming-uniform with
-    ``a = sqrt(5)`` on the weight, uniform(±1/sqrt(in)) on the bias).
+    ``a = sqrt(5)`` on the weight, uniform(±1/sqrt(in)) on the bias). ``shared``: one set
+    ``(1, in, out)`` for every agent (parameter sharing; the layer then takes any N).
     """
 
-    def __init__(self, n_agents: int, in_features: int, out_features: int, bias: bool = True):
+    def __init__(self, n_agents: int, in_features: int, out_features: int, bias: bool = True,
+                 shared: bool = False):
         super().__init__()
         if n_agents < 1 or in_features < 1 or out_features < 1:
             raise ValueError(
@@ -63,11 +79,13 @@ class StackedLinear(nn.Module):
                 f"in_features={in_features}, out_features={out_features}"
             )
         self.n_agents = n_agents
+        self.shared = bool(shared)
         self.in_features = in_features
         self.out_features = out_features
-        self.weight = nn.Parameter(torch.empty(n_agents, in_features, out_features))
+        sets = 1 if self.shared else n_agents
+        self.weight = nn.Parameter(torch.empty(sets, in_features, out_features))
         if bias:
-            self.bias = nn.Parameter(torch.empty(n_agents, 1, out_features))
+            self.bias = nn.Parameter(torch.empty(sets, 1, out_features))
         else:
             self.register_parameter("bias", None)
         self.reset_parameters()
@@ -75,7 +93,7 @@ class StackedLinear(nn.Module):
     def reset_parameters(self) -> None:
         bound = 1.0 / math.sqrt(self.in_features)
         with torch.no_grad():
-            for k in range(self.n_agents):  # init only; forward has no loop
+            for k in range(self.weight.shape[0]):  # init only; forward has no loop
                 # weight[k].T is an (out, in) view, so fan_in is computed as for nn.Linear.
                 nn.init.kaiming_uniform_(self.weight[k].T, a=math.sqrt(5))
             if self.bias is not None:
@@ -83,18 +101,18 @@ class StackedLinear(nn.Module):
 
     def forward_agent_major(self, h: Tensor) -> Tensor:
         """``(N, M, in) -> (N, M, out)``: the layout the stacked matmul works in."""
-        if self.bias is None:
-            return torch.bmm(h, self.weight)
-        return torch.baddbmm(self.bias, h, self.weight)
+        return stacked_affine(h, self.weight, self.bias)
 
     def forward(self, x: Tensor) -> Tensor:
         """``(*B, N, in) -> (*B, N, out)``."""
-        return _agent_major_apply(self.forward_agent_major, x, self.n_agents, self.in_features)
+        n = x.shape[-2] if self.shared and x.dim() >= 2 else self.n_agents
+        return _agent_major_apply(self.forward_agent_major, x, n, self.in_features)
 
     def extra_repr(self) -> str:
         return (
             f"n_agents={self.n_agents}, in_features={self.in_features}, "
-            f"out_features={self.out_features}, bias={self.bias is not None}"
+            f"out_features={self.out_features}, bias={self.bias is not None}, "
+            f"shared={self.shared}"
         )
 
 
@@ -128,8 +146,10 @@ class StackedMLP(nn.Module):
         sizes: Sequence[int],
         activation: type[nn.Module] | Callable[[], nn.Module] = nn.ReLU,
         final_activation: type[nn.Module] | Callable[[], nn.Module] | None = None,
+        shared: bool = False,
     ):
         super().__init__()
+        self.shared = bool(shared)
         sizes = tuple(int(s) for s in sizes)
         if len(sizes) < 2:
             raise ValueError(f"StackedMLP needs at least (in, out) sizes, got {sizes}")
@@ -137,7 +157,7 @@ class StackedMLP(nn.Module):
         self.sizes = sizes
         layers: list[nn.Module] = []
         for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
-            layers.append(StackedLinear(n_agents, fan_in, fan_out))
+            layers.append(StackedLinear(n_agents, fan_in, fan_out, shared=shared))
             last = i == len(sizes) - 2
             if not last:
                 layers.append(_make_activation(activation))
@@ -164,7 +184,8 @@ class StackedMLP(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """``(*B, N, in) -> (*B, N, out)``; one layout change for the whole stack."""
-        return _agent_major_apply(self.forward_agent_major, x, self.n_agents, self.in_features)
+        n = x.shape[-2] if self.shared and x.dim() >= 2 else self.n_agents
+        return _agent_major_apply(self.forward_agent_major, x, n, self.in_features)
 
 
 # --------------------------------------------------------------------------------------------
@@ -183,6 +204,7 @@ class AgentNetwork(nn.Module):
         out_dim: int,
         embed_dim: int = EMBED_DIM,
         hidden: int = 100,
+        shared: bool = False,
     ):
         super().__init__()
         if msg_dim < 0:
@@ -193,9 +215,12 @@ class AgentNetwork(nn.Module):
         self.out_dim = out_dim
         self.embed_dim = embed_dim
         self.encoder = StackedMLP(
-            n_agents, (in_dim, embed_dim, embed_dim, embed_dim), final_activation=nn.ReLU
+            n_agents, (in_dim, embed_dim, embed_dim, embed_dim), final_activation=nn.ReLU,
+            shared=shared,
         )
-        self.head = StackedMLP(n_agents, (embed_dim + msg_dim, hidden, hidden, hidden, out_dim))
+        self.head = StackedMLP(
+            n_agents, (embed_dim + msg_dim, hidden, hidden, hidden, out_dim), shared=shared
+        )
 
     def encode(self, inp: Tensor) -> Tensor:
         """``(*B, N, in_dim) -> (*B, N, embed_dim)``: the local message x."""
@@ -296,6 +321,7 @@ class SACAgents(nn.Module):
         embed_dim: int = EMBED_DIM,
         hidden: int = 100,
         log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+        shared: bool = False,
     ):
         super().__init__()
         if n_agents < 1:
@@ -312,9 +338,10 @@ class SACAgents(nn.Module):
         self.embed_dim = embed_dim
         self.hidden = hidden
         self.log_std_bounds = (low, high)
+        self.shared = bool(shared)
 
         def net(in_dim: int, out_dim: int) -> AgentNetwork:
-            return AgentNetwork(n_agents, in_dim, msg_dim, out_dim, embed_dim, hidden)
+            return AgentNetwork(n_agents, in_dim, msg_dim, out_dim, embed_dim, hidden, shared)
 
         self.policy = net(obs_dim, 2 * act_dim)
         self.q1 = net(obs_dim + act_dim, 1)
@@ -413,7 +440,8 @@ class SACAgents(nn.Module):
     def param_count_per_agent(self) -> dict[str, int]:
         """Parameters of one agent per kind and ``'total'`` (the four networks, not v_target)."""
         counts = {
-            kind: sum(p.numel() for p in self.network(kind).parameters()) // self.n_agents
+            kind: sum(p.numel() for p in self.network(kind).parameters())
+            // (1 if self.shared else self.n_agents)
             for kind in KINDS
         }
         counts["total"] = sum(counts[k] for k in KINDS)

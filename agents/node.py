@@ -52,8 +52,9 @@ def _layers(mlp, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
         weight = getattr(layer, "weight", None)
         if weight is None:
             continue  # an activation
-        w = weight.detach()[n].to("cpu").numpy().astype(np.float32, copy=True)
-        b = layer.bias.detach()[n, 0].to("cpu").numpy().astype(np.float32, copy=True)
+        k = n if weight.shape[0] > 1 else 0  # shared parameters: one set for every agent
+        w = weight.detach()[k].to("cpu").numpy().astype(np.float32, copy=True)
+        b = layer.bias.detach()[k, 0].to("cpu").numpy().astype(np.float32, copy=True)
         out.append((np.ascontiguousarray(w), b))
     return out
 

@@ -27,8 +27,9 @@ at every later step, so arrival is a transition into an absorbing goal state who
 arrived during the transition bootstraps from that constant (``absorbing_value``) instead of
 V_target. Treating arrival as a terminal state with value 0 instead would make the positive
 reward near the goal worth more than arriving, and SAC then learns to hover next to the
-destination. Agents landed before the transition are masked out of every loss (their
-embeddings still feed the others' messages; their actions are stored as zeros). The horizon is
+destination. Agents landed before the transition are masked out of every loss, and, as in the
+co-simulation, they are silent: their embeddings feed nobody's message (the message function
+gets the flying mask of each state; their actions are stored as zeros). The horizon is
 a time limit, not a state of the world (time is not observed): timed-out transitions bootstrap
 from V_target like any other.
 
@@ -65,6 +66,7 @@ from agents.networks import (
     StackedMLP,
     bound_log_std,
     squashed_gaussian,
+    stacked_affine,
 )
 from agents.replay import Batch
 
@@ -79,11 +81,14 @@ class MessageFn(Protocol):
     (the layout of the stacked networks); returns the messages in the same layout,
     ``(S*N, M, msg_dim)``: row ``s*N + n`` is the message for agent n computed from the N
     embeddings of slot s. ``frozen[s]``: slot s must pass gradients to its embeddings but not to
-    the message module's weights. ``helper.batched.StackedMessages`` implements it for a
-    ``helper.HelperBank``.
+    the message module's weights. ``flying`` ``(N, M)`` bool: the agents still flying in each
+    sample (landed UAVs are silent: their embeddings must enter no message).
+    ``helper.batched.StackedMessages`` implements it for a ``helper.HelperBank``.
     """
 
-    def __call__(self, kinds: Sequence[str], x: Tensor, frozen: Sequence[bool]) -> Tensor: ...
+    def __call__(
+        self, kinds: Sequence[str], x: Tensor, frozen: Sequence[bool], flying: Tensor | None
+    ) -> Tensor: ...
 
 
 @dataclass(frozen=True)
@@ -157,7 +162,7 @@ def fused_mlp(
 
     ``h`` is agent-major ``(S*N, M, in)`` (slot s = rows ``s*N:(s+1)*N``); returns
     ``(S*N, M, out)``. Each layer is one ``baddbmm`` on the slots' weights concatenated along
-    the agent axis; ``frozen[s]`` detaches slot s's weights. ``last=False`` stops before the
+    the agent axis (with shared parameters, one weight set per slot serving its N*M rows); ``frozen[s]`` detaches slot s's weights. ``last=False`` stops before the
     final linear layer (for heads whose output sizes differ between slots).
     """
     frozen = tuple(frozen) if frozen is not None else (False,) * len(mlps)
@@ -170,7 +175,7 @@ def fused_mlp(
         if isinstance(layer, StackedLinear):
             w = _cat([m.layers[i].weight for m in mlps], frozen)
             b = _cat([m.layers[i].bias for m in mlps], frozen)
-            h = torch.baddbmm(b, h, w)
+            h = stacked_affine(h, w, b)
         elif isinstance(layer, nn.ReLU):
             h = torch.relu(h)
         else:  # pragma: no cover - SACAgents builds ReLU MLPs only
@@ -182,7 +187,7 @@ def _last_layer(net: AgentNetwork, h: Tensor, frozen: bool = False) -> Tensor:
     """The final linear layer of ``net``'s head on agent-major hidden features ``(N, M, H)``."""
     layer = net.head.layers[-1]
     w, b = (layer.weight.detach(), layer.bias.detach()) if frozen else (layer.weight, layer.bias)
-    return torch.baddbmm(b, h, w)
+    return stacked_affine(h, w, b)
 
 
 # --------------------------------------------------------------------------------------------
@@ -242,12 +247,16 @@ class SACLearner:
         obs: Tensor,
         deterministic: bool = False,
         generator: torch.Generator | None = None,
+        flying: Tensor | None = None,
     ) -> Tensor:
-        """Actions ``(*B, N, act_dim)`` for observations ``(*B, N, obs_dim)``."""
+        """Actions ``(*B, N, act_dim)`` for observations ``(*B, N, obs_dim)``; ``flying``
+        ``(*B, N)`` bool (None: every agent flies)."""
         ag, n = self.agents, self.n_agents
         x = ag.actor_embed(obs)  # (*B, N, D)
         xa = x.reshape(-1, n, x.shape[-1]).transpose(0, 1)  # agent-major (N, M, D)
-        m = self.message(("policy",), xa, (True,)).transpose(0, 1).reshape(*x.shape[:-1], -1)
+        fa = None if flying is None else flying.reshape(-1, n).transpose(0, 1)
+        m = self.message(("policy",), xa, (True,), fa)
+        m = m.transpose(0, 1).reshape(*x.shape[:-1], -1)
         a, _ = ag.act(x, m, deterministic=deterministic, generator=generator)
         return a
 
@@ -259,9 +268,11 @@ class SACLearner:
         return self.log_alpha.detach().exp()
 
     # ------------------------------------------------------------------ helpers
-    def _messages(self, kinds: Sequence[str], x: Tensor, frozen: Sequence[bool]) -> Tensor:
+    def _messages(
+        self, kinds: Sequence[str], x: Tensor, frozen: Sequence[bool], flying: Tensor
+    ) -> Tensor:
         """Agent-major ``x (S*N, M, D)`` -> messages ``(S*N, M, msg_dim)``."""
-        return self.message(kinds, x, frozen)
+        return self.message(kinds, x, frozen, flying)
 
     def _head_input(self, x: Tensor, m: Tensor) -> Tensor:
         return torch.cat((x, m), dim=-1) if m.shape[-1] else x
@@ -283,7 +294,7 @@ class SACLearner:
         # ---- Q target from the target V (no graph)
         with torch.no_grad():
             xt = fused_mlp([ag.v_target.encoder], next_obs)
-            mt = self._messages(("v",), xt, (True,))
+            mt = self._messages(("v",), xt, (True,), active & ~arrived)
             vt = fused_mlp([ag.v_target.head], self._head_input(xt, mt)).squeeze(-1)
             goal = 0.0 if cfg.absorbing_value is None else cfg.absorbing_value
             boot = vt.masked_fill(arrived, goal)
@@ -291,7 +302,7 @@ class SACLearner:
 
         # ---- policy and V on s: one fused encoder, one helper call, fused hidden head layers
         x_pv = fused_mlp([ag.policy.encoder, ag.v.encoder], torch.cat((obs, obs), dim=0))
-        m_pv = self._messages(("policy", "v"), x_pv, (False, False))
+        m_pv = self._messages(("policy", "v"), x_pv, (False, False), active)
         h_pv = fused_mlp([ag.policy.head, ag.v.head], self._head_input(x_pv, m_pv), last=False)
         pol = _last_layer(ag.policy, h_pv[:n])
         v = _last_layer(ag.v, h_pv[n:]).squeeze(-1)  # (N, B)
@@ -307,7 +318,8 @@ class SACLearner:
         x_q = fused_mlp(qs, torch.cat((sa, sa), dim=0))
         x_p = fused_mlp(qs, torch.cat((s_pi, s_pi), dim=0), frozen=(True, True))
         m_all = self._messages(
-            ("q1", "q2", "q1", "q2"), torch.cat((x_q, x_p), dim=0), (False, False, True, True)
+            ("q1", "q2", "q1", "q2"), torch.cat((x_q, x_p), dim=0), (False, False, True, True),
+            active,
         )
         m_q, m_p = m_all[: 2 * n], m_all[2 * n :]
         heads = [ag.q1.head, ag.q2.head]

@@ -31,20 +31,23 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from agents.replay import ReplayBuffer
 from agents.sac import SACConfig, SACLearner
-from agents.spaces import ACT_DIM, OBS_DIM
+from agents.spaces import ACT_DIM
 from cosim import scenario as scn_mod
 from cosim.policy import Policy
 from cosim.train import keep_freed_memory
 from cosim.world import World, WorldParams
 from helper.batched import StackedMessages
 
-METHODS = ("vanilla", "mha3", "isha3", "isha1")
+METHODS = ("none", "vanilla", "mha3", "isha3", "isha1")
 
 
 class Case:
     def __init__(self, method: str, scn, batch: int, n_envs: int):
         n = scn.world.num_uavs
-        self.policy = Policy.fresh(method, n, seed=0)
+        params = WorldParams.from_config(scn.world)
+        od = params.obs_dim
+        self.policy = Policy.fresh(method, n, seed=0, obs_dim=od,
+                                   share_parameters=scn.training.share_parameters)
         self.msg = StackedMessages(self.policy.helper)
         self.learner = SACLearner(
             self.policy.agents, self.msg, self.policy.helper.parameters(),
@@ -52,18 +55,18 @@ class Case:
         )
         g = torch.Generator().manual_seed(2)
         k = 20_000
-        self.buf = ReplayBuffer(k, n, OBS_DIM, ACT_DIM)
+        self.buf = ReplayBuffer(k, n, od, ACT_DIM)
         self.buf.add(
-            torch.rand(k, n, OBS_DIM, generator=g), torch.rand(k, n, ACT_DIM, generator=g) * 2 - 1,
-            torch.rand(k, n, generator=g), torch.rand(k, n, OBS_DIM, generator=g),
+            torch.rand(k, n, od, generator=g), torch.rand(k, n, ACT_DIM, generator=g) * 2 - 1,
+            torch.rand(k, n, generator=g), torch.rand(k, n, od, generator=g),
             torch.rand(k, n, generator=g) > 0.1, torch.rand(k, n, generator=g) > 0.98,
         )
         self.gen = g
         self.batch = batch
-        self.world = World(WorldParams.from_config(scn.world), n_envs=n_envs)
+        self.world = World(params, n_envs=n_envs)
         self.env_gen = torch.Generator().manual_seed(3)
         self.obs = self.world.reset(self.env_gen)
-        self.env_buf = ReplayBuffer(100_000, n, OBS_DIM, ACT_DIM)
+        self.env_buf = ReplayBuffer(100_000, n, od, ACT_DIM)
         self.n_envs = n_envs
 
     def update(self) -> None:
@@ -75,7 +78,7 @@ class Case:
             self.obs = w.reset(self.env_gen)
         live = ~w.done
         active = live[:, None] & ~w.arrived
-        a = self.learner.act(self.obs, generator=self.gen) * active.unsqueeze(-1)
+        a = self.learner.act(self.obs, generator=self.gen, flying=active) * active.unsqueeze(-1)
         nxt, r, info = w.step(a, 0.1, self.env_gen)
         idx = live.nonzero().squeeze(1)
         self.env_buf.add(self.obs[idx], a[idx], r[idx], nxt[idx], active[idx],
@@ -119,11 +122,13 @@ def main() -> None:
     ap.add_argument("--scenario", default=None, help="scenario YAML (default: the paper's)")
     ap.add_argument("--seconds", type=float, default=2.0, help="length of one window (2 s)")
     ap.add_argument("--windows", type=int, default=5, help="windows per method and metric (5)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a dotted scenario key, e.g. training.share_parameters=true")
     args = ap.parse_args()
 
     torch.set_num_threads(args.threads)
     keep_freed_memory()
-    scn = scn_mod.load(args.scenario or scn_mod.builtin_path("paper"))
+    scn = scn_mod.load(args.scenario or scn_mod.builtin_path("paper"), args.set)
     cases = {m: Case(m, scn, args.batch, args.n_envs) for m in args.methods}
     ups: dict[str, list[float]] = {m: [] for m in cases}
     eps: dict[str, list[float]] = {m: [] for m in cases}
@@ -138,7 +143,8 @@ def main() -> None:
 
     print(f"torch {torch.__version__}, {args.threads} thread(s), {platform.processor() or ''} "
           f"{platform.machine()}; batch {args.batch}, N = {scn.world.num_uavs}, "
-          f"E = {args.n_envs}; large-sgemm rate {peak:.0f} GFLOP/s")
+          f"E = {args.n_envs}, shared parameters {scn.training.share_parameters}; "
+          f"large-sgemm rate {peak:.0f} GFLOP/s")
     print(f"{'method':8} {'updates/s':>10} {'(median)':>9} {'ms/update':>10} {'GFLOP/upd':>10} "
           f"{'GFLOP/s':>8} {'env steps/s':>12} {'(median)':>9}")
     for m, c in cases.items():

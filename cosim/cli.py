@@ -92,14 +92,17 @@ def cmd_train(args) -> int:
     from . import train as train_mod
 
     scn = _load_scenario(args.scenario, args.set)
-    method = _check_method(args.method, scn)
+    method = _check_method(args.method or scn.method, scn)
     summary = train_mod.train(
         scn, method, args.out, episodes=args.episodes, seed=args.seed, resume=args.resume,
         threads=args.threads, command=["cosim", *sys.argv[1:]],
+        time_budget_min=args.time_budget,
     )
+    why = " (time budget reached)" if summary.get("stopped_by") == "time budget" else ""
     Console(stderr=True).print(
-        f"[green]done[/green]: {summary['episodes']} episodes, {summary['updates']} updates, "
-        f"{summary['wall_s']:.0f} s; policy in {os.path.join(args.out, train_mod.POLICY)}",
+        f"[green]done[/green]{why}: {summary['episodes']} episodes, {summary['updates']} "
+        f"updates, {summary['wall_s']:.0f} s; policy in "
+        f"{os.path.join(args.out, train_mod.POLICY)}",
         highlight=False, soft_wrap=True,
     )
     return 0
@@ -111,30 +114,50 @@ def cmd_evaluate(args) -> int:
     from .train import set_threads
 
     scn = _load_scenario(args.scenario, args.set)
-    method = _check_method(args.method, scn)
+    method = _check_method(args.method or scn.method, scn)
     set_threads(args.threads)
+    messages = args.messages or scn.message.ablation
     result = eval_mod.evaluate(
-        scn, method, policy_path=args.policy, episodes=args.episodes, seed=args.seed
+        scn, method, policy_path=args.policy, episodes=args.episodes, seed=args.seed,
+        messages=messages, compare=args.compare,
     )
     if args.json:
         print(json.dumps(result))
         return 0
-    table = Table(title=f"{method} on {scn.name!r}: perfect channel, {result['episodes']} "
-                        "held-out starts, deterministic actions")
+    table = Table(title=f"{method} on {scn.name!r}: perfect channel, {messages} messages, "
+                        f"{result['episodes']} held-out starts, deterministic actions")
     table.add_column("metric", style="bold")
     table.add_column("value", justify="right")
-    table.add_row("arrived fraction", f"{result['arrived_fraction']:.3f}")
-    table.add_row("collision risk", f"{result['collision_risk']:.4f}")
-    table.add_row("collision events", f"{result['collision_events']}")
-    table.add_row("travel time, mean over UAVs (s)", f"{result['travel_time_mean_s']:.2f}")
-    table.add_row("travel time, max over UAVs (s)", f"{result['travel_time_max_s']:.2f}")
+    table.add_column("95 % interval", justify="right")
+
+    def ci(key: str, fmt: str) -> str:
+        lo, hi = result[f"{key}_ci95"]
+        return f"[{lo:{fmt}}, {hi:{fmt}}]"
+
+    table.add_row("arrived fraction", f"{result['arrived_fraction']:.3f}",
+                  ci("arrived_fraction", ".3f"))
+    table.add_row("collision risk", f"{result['collision_risk']:.4f}", ci("collision_risk", ".4f"))
+    table.add_row("collision events", f"{result['collision_events']}", "")
+    table.add_row("travel time, mean over UAVs (s)", f"{result['travel_time_mean_s']:.2f}",
+                  ci("travel_time_mean", ".2f"))
+    table.add_row("travel time, max over UAVs (s)", f"{result['travel_time_max_s']:.2f}", "")
+    if "paired" in result:
+        pr = result["paired"]
+        for key, label, fmt in (("collision_risk", "collision risk", ".4f"),
+                                ("arrived_fraction", "arrived fraction", ".3f"),
+                                ("travel_time_mean", "travel time, mean (s)", ".2f")):
+            lo, hi = pr[f"{key}_ci95"]
+            table.add_row(f"Δ {label} vs {pr['against']}", f"{pr[key]:+{fmt}}",
+                          f"[{lo:+{fmt}}, {hi:+{fmt}}]")
     Console().print(table)
     return 0
 
 
 def _check_method(method: str, scn: scn_mod.Scenario) -> str:
     if not scn_mod.METHOD_PATTERN.match(method):
-        raise UsageError(f"--method: must be vanilla, mhaK or ishaK (e.g. mha3), got {method!r}")
+        raise UsageError(
+            f"--method: must be none, vanilla, mhaK or ishaK (e.g. mha3), got {method!r}"
+        )
     if method.startswith("isha") and int(method[4:]) > scn.world.num_uavs - 1:
         raise UsageError(
             f"--method: {method} needs K <= world.num_uavs - 1 = {scn.world.num_uavs - 1}"
@@ -145,7 +168,8 @@ def _check_method(method: str, scn: scn_mod.Scenario) -> str:
 def _add_train_parsers(sub) -> None:
     p = sub.add_parser("train", help="train a method with multi-agent SAC (perfect channel)")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
-    p.add_argument("--method", required=True, metavar="M", help="vanilla, mhaK or ishaK")
+    p.add_argument("--method", default=None, metavar="M",
+                   help="none, vanilla, mhaK or ishaK (default: the scenario's method)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--episodes", type=int, default=None, metavar="E",
                    help="total episodes (default: training.episodes)")
@@ -154,15 +178,26 @@ def _add_train_parsers(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
     p.add_argument("--threads", type=int, default=None, metavar="T",
                    help="torch threads (default: training.threads; 0 = all cores)")
+    p.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
+                   help="stop cleanly once training has run this long (wall time, counting "
+                        "resumed runs); the checkpoint and policy_best.pt are kept")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a dotted scenario key (repeatable)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a policy under a perfect channel")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
-    p.add_argument("--method", required=True, metavar="M", help="vanilla, mhaK or ishaK")
+    p.add_argument("--method", default=None, metavar="M",
+                   help="none, vanilla, mhaK or ishaK (default: the scenario's method)")
     p.add_argument("--policy", default=None, metavar="PATH",
-                   help="policy file (default: the shipped policy of the method)")
+                   help="policy file (default: the shipped policy of the scenario and method)")
+    p.add_argument("--messages", default=None, choices=("perfect", "zero", "frozen", "shuffled"),
+                   help="what the heads read in place of the helper's message (default: "
+                        "message.ablation of the scenario, normally perfect)")
+    p.add_argument("--compare", default=None, choices=("perfect", "zero", "frozen", "shuffled"),
+                   metavar="ABLATION",
+                   help="also fly the same starts with this ablation and print the paired "
+                        "differences with 95 %% intervals")
     p.add_argument("--episodes", type=int, default=None, metavar="K",
                    help="held-out start configurations (default: evaluation.episodes)")
     p.add_argument("--seed", type=int, default=None, metavar="S",

@@ -1,4 +1,4 @@
-"""Perfect-channel evaluation of a trained policy (``cosim evaluate``).
+"""Perfect-channel evaluation of a trained policy (``cosim evaluate``), with message ablations.
 
 K episodes are flown as K environments of one batched :class:`~cosim.world.World`, with the
 fixed control interval ``control.training_interval_s`` and every message delivered at once
@@ -9,7 +9,23 @@ derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.train`, and se
 best checkpoint on ``seed + VALIDATION_SEED_OFFSET``), so the starts are held out: continuous
 random positions, neither trained on nor used for model selection.
 
-The metrics are those of DESIGN.md, pooled over the K episodes (:func:`cosim.world.summarize`).
+Value of communication (DESIGN.md): ``messages`` replaces what every agent's head reads:
+
+* ``perfect``: the helper's message itself;
+* ``zero``: m = 0;
+* ``frozen``: the message of the episode's first round, held for the whole episode;
+* ``shuffled``: the message computed for another UAV in the same round (a cyclic shift of the
+  receivers by a random non-zero offset, drawn per environment and round from a stream of its
+  own, so the starts and the wind stay those of the ``perfect`` run).
+
+The same seed gives the same starts and wind under every ablation, so results pair episode by
+episode (:func:`paired_differences`).
+
+Intervals: 95 % percentile bootstrap over episodes (the episode is the independent unit; the
+samples of one episode are not), 2000 resamples from a fixed seed. Proportions (collision risk,
+arrived fraction) are ratios of resampled sums, so their intervals never leave [0, 1]; with no
+event at all in K episodes the interval of the risk is [0, 0], which says "none seen in K
+episodes", not "impossible".
 """
 
 from __future__ import annotations
@@ -22,11 +38,15 @@ from .policy import Policy, load_shipped
 from .scenario import Scenario
 from .world import World, WorldParams, summarize
 
-__all__ = ["EVAL_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "evaluate", "evaluate_policy",
+__all__ = ["EVAL_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "ABLATIONS", "evaluate",
+           "evaluate_policy", "rollout", "summary_with_intervals", "paired_differences",
            "JSON_KEYS"]
 
 EVAL_SEED_OFFSET = 7_777_777
 VALIDATION_SEED_OFFSET = 5_555_555  # checkpoint selection during training: not the test starts
+_SHUFFLE_STREAM = 3_333_333  # the shuffled ablation's own generator (starts/wind untouched)
+ABLATIONS = ("perfect", "zero", "frozen", "shuffled")
+BOOTSTRAP_RESAMPLES = 2000
 JSON_KEYS = (
     "arrived_fraction",
     "collision_risk",
@@ -35,42 +55,150 @@ JSON_KEYS = (
     "travel_time_max_s",
     "episodes",
 )
+CI_KEYS = ("collision_risk", "travel_time_mean", "arrived_fraction")
+
+
+def _ablate(messages: str, m: torch.Tensor, first: torch.Tensor | None,
+            gen: torch.Generator) -> torch.Tensor:
+    """What the heads read in place of the messages ``m`` ``(E, N, msg)`` (module docstring)."""
+    if messages == "perfect" or m.shape[-1] == 0:
+        return m
+    if messages == "zero":
+        return torch.zeros_like(m)
+    if messages == "frozen":
+        return first
+    e, n = m.shape[0], m.shape[1]
+    shift = torch.randint(1, n, (e, 1), generator=gen)
+    src = (torch.arange(n)[None, :] + shift) % n  # never the receiver itself
+    return torch.gather(m, 1, src[..., None].expand_as(m))
 
 
 @torch.no_grad()
-def evaluate_policy(
+def rollout(
     scn: Scenario,
     policy: Policy,
     episodes: int | None = None,
     seed: int | None = None,
     offset: int | None = None,
+    messages: str = "perfect",
 ) -> dict[str, Any]:
-    """Fly ``policy`` on ``scn`` for ``episodes`` held-out starts; the summary dict
-    (:data:`JSON_KEYS`). The starts come from seed ``seed + offset`` (default
+    """Fly ``policy`` on ``scn`` for ``episodes`` held-out starts; the world's per-episode
+    metrics (:meth:`World.metrics`). The starts come from seed ``seed + offset`` (default
     :data:`EVAL_SEED_OFFSET`; training's validation uses :data:`VALIDATION_SEED_OFFSET`)."""
     k = int(scn.evaluation.episodes if episodes is None else episodes)
     if k < 1:
         raise ValueError(f"--episodes: must be >= 1, got {k}")
+    if messages not in ABLATIONS:
+        raise ValueError(f"--messages: must be one of {', '.join(ABLATIONS)}, got {messages!r}")
     params = WorldParams.from_config(scn.world)
     if policy.num_uavs != params.num_uavs:
         raise ValueError(
             f"world.num_uavs: the scenario has {params.num_uavs} UAVs, the policy was trained "
             f"for {policy.num_uavs}"
         )
+    if policy.agents.obs_dim != params.obs_dim:
+        raise ValueError(
+            f"world.observe_position: the scenario's observations have {params.obs_dim} "
+            f"entries, the policy's {policy.agents.obs_dim}"
+        )
     base = int(scn.seed if seed is None else seed)
     gen = torch.Generator().manual_seed(base + (EVAL_SEED_OFFSET if offset is None else offset))
+    shuffle_gen = torch.Generator().manual_seed(base + _SHUFFLE_STREAM)
     world = World(params, n_envs=k)
     obs = world.reset(gen)
     dt = float(scn.control.training_interval_s)
     agents, helper = policy.agents, policy.helper
+    first = None
     while not bool(world.done.all()):
+        flying = ~world.done[:, None] & ~world.arrived
         x = agents.actor_embed(obs)
-        m, _ = helper("policy", x)
-        a, _ = agents.act(x, m, deterministic=True)
+        m, _ = helper("policy", x, flying)
+        if first is None:
+            first = m.clone()
+        a, _ = agents.act(x, _ablate(messages, m, first, shuffle_gen), deterministic=True)
         obs, _, _ = world.step(a, dt, gen)
-    out = summarize(world.metrics())
-    out["episodes"] = k
+    return world.metrics()
+
+
+def evaluate_policy(
+    scn: Scenario,
+    policy: Policy,
+    episodes: int | None = None,
+    seed: int | None = None,
+    offset: int | None = None,
+    messages: str = "perfect",
+) -> dict[str, Any]:
+    """The summary dict (:data:`JSON_KEYS`) of :func:`rollout`."""
+    m = rollout(scn, policy, episodes, seed, offset, messages)
+    out = summarize(m)
+    out["episodes"] = int(m["done"].shape[0])
     return {key: out[key] for key in JSON_KEYS}
+
+
+# ---------------------------------------------------------------------------- intervals
+def _per_episode(m: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """Per-episode sums whose resampled ratios are the pooled metrics."""
+    return {
+        "hits": m["risk_hits"].sum(-1).to(torch.float64),
+        "samples": m["risk_samples"].sum(-1).to(torch.float64),
+        "arrived": m["arrived"].to(torch.float64).sum(-1),
+        "travel": m["travel_time_s"].to(torch.float64).sum(-1),
+        "uavs": torch.full((m["arrived"].shape[0],), float(m["arrived"].shape[1]),
+                           dtype=torch.float64),
+    }
+
+
+def _metrics_of(s: dict[str, torch.Tensor], idx: torch.Tensor | None = None) -> dict[str, Any]:
+    """Pooled metrics of the episodes ``idx`` (``(R, K)`` resamples, or all when None)."""
+    def tot(key: str) -> torch.Tensor:
+        v = s[key]
+        return v.sum() if idx is None else v[idx].sum(-1)
+
+    samples = tot("samples")
+    return {
+        "collision_risk": tot("hits") / samples.clamp(min=1.0),
+        "arrived_fraction": tot("arrived") / tot("uavs"),
+        "travel_time_mean": tot("travel") / tot("uavs"),
+    }
+
+
+def _resamples(k: int) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(20_261_215)
+    return torch.randint(0, k, (BOOTSTRAP_RESAMPLES, k), generator=gen)
+
+
+def _interval(values: torch.Tensor) -> list[float]:
+    lo, hi = torch.quantile(values, torch.tensor([0.025, 0.975], dtype=values.dtype))
+    return [float(lo), float(hi)]
+
+
+def summary_with_intervals(m: dict[str, Any]) -> dict[str, Any]:
+    """:func:`summarize` plus ``<metric>_ci95`` = [low, high] for :data:`CI_KEYS`."""
+    out = summarize(m)
+    out["episodes"] = int(m["done"].shape[0])
+    s = _per_episode(m)
+    boot = _metrics_of(s, _resamples(out["episodes"]))
+    for key in CI_KEYS:
+        out[f"{key}_ci95"] = _interval(boot[key])
+    return out
+
+
+def paired_differences(m: dict[str, Any], ref: dict[str, Any]) -> dict[str, Any]:
+    """``m - ref`` for :data:`CI_KEYS` over the same starts, each with its 95 % interval
+    (the same episodes resampled in both: a paired bootstrap)."""
+    a, b = _per_episode(m), _per_episode(ref)
+    if a["hits"].shape != b["hits"].shape:
+        raise ValueError("paired differences need the same episodes in both runs")
+    idx = _resamples(int(a["hits"].shape[0]))
+    pa, pb = _metrics_of(a), _metrics_of(b)
+    ba, bb = _metrics_of(a, idx), _metrics_of(b, idx)
+    out: dict[str, Any] = {}
+    for key in CI_KEYS:
+        out[key] = float(pa[key] - pb[key])
+        out[f"{key}_ci95"] = _interval(ba[key] - bb[key])
+    ra, rb = float(pa["collision_risk"]), float(pb["collision_risk"])
+    out["collision_risk_ratio"] = ra / rb if rb > 0 else (float("inf") if ra > 0 else 1.0)
+    return out
 
 
 def evaluate(
@@ -79,11 +207,21 @@ def evaluate(
     policy_path: str | None = None,
     episodes: int | None = None,
     seed: int | None = None,
+    messages: str = "perfect",
+    compare: str | None = None,
 ) -> dict[str, Any]:
-    """Evaluate the shipped policy of ``method`` (or the file ``policy_path``)."""
-    policy = load_shipped(method) if policy_path is None else Policy.load(policy_path)
+    """Evaluate the shipped policy of ``method`` for ``scn`` (or the file ``policy_path``):
+    the summary with intervals; with ``compare`` (an ablation), also ``paired``: the paired
+    differences of this run to that one over the same starts."""
+    policy = load_shipped(method, scn.name) if policy_path is None else Policy.load(policy_path)
     if policy.method != method:
         raise ValueError(
             f"--method: the policy file holds a {policy.method!r} policy, not {method!r}"
         )
-    return evaluate_policy(scn, policy, episodes=episodes, seed=seed)
+    m = rollout(scn, policy, episodes=episodes, seed=seed, messages=messages)
+    out = summary_with_intervals(m)
+    out["messages"] = messages
+    if compare is not None:
+        ref = rollout(scn, policy, episodes=episodes, seed=seed, messages=compare)
+        out["paired"] = {"against": compare, **paired_differences(m, ref)}
+    return out

@@ -2,7 +2,9 @@
 
 A policy file is a `torch.save` of plain data (str, int, float, lists, dicts and tensors), so it
 loads with `torch.load(weights_only=True)`; no pickled classes. Shipped policies live in
-`cosim/policies/<method>.pt` and are found by method name.
+`cosim/policies/<scenario>/<method>.pt` and are found by the scenario's name and the method; a
+scenario with no folder of its own flies the paper's (`policies/paper/`), whose networks then
+check that N and the observation size agree.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any
 import torch
 
 from agents.networks import SACAgents
+from agents.spaces import OBS_DIM
 from helper import HelperBank
 
 from .atomic import write_bytes_atomic
@@ -51,12 +54,16 @@ class Policy:
         return self.agents.n_agents
 
     @classmethod
-    def fresh(cls, method: str, num_uavs: int, seed: int = 0, **helper_options) -> Policy:
-        """Newly initialised (untrained) networks, seeded."""
+    def fresh(
+        cls, method: str, num_uavs: int, seed: int = 0, obs_dim: int = OBS_DIM,
+        share_parameters: bool = False, **helper_options
+    ) -> Policy:
+        """Newly initialised (untrained) networks, seeded; ``share_parameters``: one set of
+        networks for all agents."""
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             helper = HelperBank(method, num_uavs, **helper_options)
-            agents = SACAgents(num_uavs, helper.message_dim)
+            agents = SACAgents(num_uavs, helper.message_dim, obs_dim, shared=share_parameters)
         return cls(method, agents, helper, dict(helper_options), {"trained": False})
 
     def to_state(self, execution_only: bool = False) -> dict[str, Any]:
@@ -83,6 +90,7 @@ class Policy:
             "act_dim": self.agents.act_dim,
             "embed_dim": self.agents.embed_dim,
             "hidden": self.agents.hidden,
+            "share_parameters": bool(self.agents.shared),
             "helper_options": dict(self.helper_options),
             "agents": agents,
             "helper": helper,
@@ -100,6 +108,7 @@ class Policy:
         agents = SACAgents(
             n, helper.message_dim, int(state["obs_dim"]), int(state["act_dim"]),
             int(state["embed_dim"]), int(state["hidden"]),
+            shared=bool(state.get("share_parameters", False)),
         )
         meta = dict(state.get("meta", {}))
         if meta.get("execution_only"):
@@ -127,25 +136,40 @@ class Policy:
         return cls.from_state(state, str(path))
 
 
-def shipped_path(method: str) -> Path:
-    """Where the shipped policy of `method` lives inside the package."""
-    with resources.as_file(resources.files("cosim") / "policies" / f"{method}.pt") as p:
+DEFAULT_SCENARIO = "paper"
+
+
+def _folder():
+    return resources.files("cosim") / "policies"
+
+
+def shipped_scenario(scenario: str | None) -> str:
+    """The policy folder a scenario name flies: its own where it has one, else the paper's."""
+    if scenario and (_folder() / scenario).is_dir():
+        return scenario
+    return DEFAULT_SCENARIO
+
+
+def shipped_path(method: str, scenario: str | None = None) -> Path:
+    """Where the shipped policy of ``method`` for ``scenario`` lives inside the package."""
+    folder = _folder() / shipped_scenario(scenario) / f"{method}.pt"
+    with resources.as_file(folder) as p:
         return Path(p)
 
 
-def shipped_methods() -> list[str]:
-    folder = resources.files("cosim") / "policies"
+def shipped_methods(scenario: str | None = None) -> list[str]:
+    folder = _folder() / shipped_scenario(scenario)
     if not folder.is_dir():
         return []
     return sorted(p.name[:-3] for p in folder.iterdir() if p.name.endswith(".pt"))
 
 
-def load_shipped(method: str) -> Policy:
-    path = shipped_path(method)
+def load_shipped(method: str, scenario: str | None = None) -> Policy:
+    path = shipped_path(method, scenario)
     if not path.exists():
-        have = ", ".join(shipped_methods()) or "none"
+        have = ", ".join(shipped_methods(scenario)) or "none"
         raise ValueError(
-            f"method: no shipped policy for {method!r} (shipped: {have}); "
-            f"train one with `cosim train` and pass --policy"
+            f"method: no shipped policy for {method!r} in policies/{shipped_scenario(scenario)} "
+            f"(shipped: {have}); train one with `cosim train` and pass --policy"
         )
     return Policy.load(path)

@@ -123,7 +123,7 @@ def clustered_rollout(scn, policy, seed: int = 0) -> dict:
     with torch.no_grad():
         while not bool(world.done.all()):
             x = policy.agents.actor_embed(obs)
-            m, att = policy.helper("policy", x)
+            m, att = policy.helper("policy", x, ~world.done[:, None] & ~world.arrived)
             a, _ = policy.agents.act(x, m, deterministic=True)
             times.append(float(world.time_s[0]))
             scores.append(None if att is None else att[0].clone())
@@ -498,14 +498,15 @@ def build_report(root: str | Path, training: str | Path | None = None,
         if raw:
             scenario = scn_mod.Scenario.model_validate({**raw, "sweep": {}})
     methods = _methods(data.episodes)
+    scn_name = scenario.name if scenario is not None else None
     logs = load_training_logs(training) if training else load_training_logs(
-        policy_mod.shipped_path("vanilla").parent)
+        policy_mod.shipped_path("vanilla", scn_name).parent)
     runs = {}
     if rollouts and scenario is not None:
         for method in methods:
-            if method not in policy_mod.shipped_methods():
+            if method not in policy_mod.shipped_methods(scn_name):
                 continue
-            pol = policy_mod.load_shipped(method)
+            pol = policy_mod.load_shipped(method, scn_name)
             if pol.num_uavs == scenario.world.num_uavs:
                 runs[method] = clustered_rollout(scenario, pol, seed=scenario.seed)
     n = scenario.world.num_uavs if scenario is not None else 4

@@ -150,8 +150,8 @@ def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict) 
 
 def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
     if path is None:
-        policy = load_shipped(scn.method)  # ValueError naming `method` when none is shipped
-        ppath = shipped_path(scn.method)
+        policy = load_shipped(scn.method, scn.name)  # ValueError naming `method` if none
+        ppath = shipped_path(scn.method, scn.name)
     else:
         policy, ppath = Policy.load(path), Path(path)
     if policy.method != scn.method:

@@ -27,7 +27,7 @@ from pydantic import (
     model_validator,
 )
 
-METHOD_PATTERN = re.compile(r"^(vanilla|mha[1-9][0-9]*|isha[1-9][0-9]*)$")
+METHOD_PATTERN = re.compile(r"^(none|vanilla|mha[1-9][0-9]*|isha[1-9][0-9]*)$")
 SWEEP_SPECIAL_KEYS = ("method", "seed")
 
 
@@ -58,12 +58,24 @@ Point2 = tuple[float, float]
 
 # ---------------------------------------------------------------------------- world
 class StartConfig(_Section):
-    mode: Literal["uniform", "clustered"] = Field(
-        "uniform", description="uniform: anywhere in the area; clustered: a disc (Fig. 5 test)"
+    mode: Literal["uniform", "clustered", "crossing"] = Field(
+        "uniform",
+        description="uniform: anywhere in the area; clustered: a disc (Fig. 5 test); crossing: "
+        "a circle, each UAV flies to the antipodal point of its start (own destinations)",
     )
     cluster_center_m: Point2 = Field((800.0, 800.0), description="centre of the clustered start")
     cluster_radius_m: Positive = Field(60.0, description="radius of the clustered start disc")
     min_separation_m: NonNegative = Field(20.0, description="minimum start distance between UAVs")
+    crossing_center_m: Point2 = Field(
+        (500.0, 500.0), description="crossing: centre of the start circle (routes meet here)"
+    )
+    crossing_radius_m: Positive = Field(250.0, description="crossing: radius of the start circle")
+    crossing_radius_jitter_m: NonNegative = Field(
+        0.0, description="crossing: start radius jittered uniformly by +- this"
+    )
+    crossing_angle_jitter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+        0.0, description="crossing: fraction of its slot (2 pi / N) a start angle is spread over"
+    )
 
 
 class WindConfig(_Section):
@@ -83,6 +95,11 @@ class RewardConfig(_Section):
     min_distance_m: Positive = Field(
         1.0, description="distances are clamped below this (guards the ^-0.5 singularity)"
     )
+    collision_penalty: NonNegative = Field(
+        0.0, description="ours: cost per round of each neighbour inside safety_radius_m, "
+        "ramped linearly from 0 at the radius to this at contact (0 = the paper's reward)"
+    )
+    safety_radius_m: Positive = Field(30.0, description="where the collision penalty starts")
 
 
 class WorldConfig(_Section):
@@ -91,7 +108,9 @@ class WorldConfig(_Section):
     altitude_m: Annotated[float, Field(ge=1.5, le=300.0)] = Field(
         50.0, description="flight altitude of every UAV (UMi-AV valid up to 300 m)"
     )
-    destination_m: Point2 = Field((0.0, 0.0), description="common destination s_g")
+    destination_m: Point2 = Field(
+        (0.0, 0.0), description="common destination s_g (not used by the crossing start)"
+    )
     start: StartConfig = StartConfig()
     max_speed_mps: Positive = Field(20.0, description="speed limit of every UAV")
     max_accel_mps2: Positive = Field(5.0, description="bound of the commanded acceleration")
@@ -103,6 +122,10 @@ class WorldConfig(_Section):
     horizon_s: Positive = Field(200.0, description="mission time limit (simulated seconds)")
     substep_s: Positive = Field(0.1, description="largest integration step of the plant")
     reward: RewardConfig = RewardConfig()
+    observe_position: bool = Field(
+        False, description="add the UAV's own position to its observation (needed when "
+        "destinations differ: the offset to its destination no longer says where it is)"
+    )
 
     @field_validator("area_m")
     @classmethod
@@ -152,6 +175,12 @@ class MessageConfig(_Section):
     dtype: Literal["float32", "float16", "int8"] = Field(
         "float32", description="wire dtype of x^n and m^n (changes the payload size)"
     )
+    ablation: Literal["perfect", "zero", "frozen", "shuffled"] = Field(
+        "perfect",
+        description="what each agent's head reads in place of its message: perfect (the message "
+        "itself), zero, frozen (the episode's first message), shuffled (another UAV's message of "
+        "the same round); measures the value of communication",
+    )
 
 
 class TrainingConfig(_Section):
@@ -171,6 +200,12 @@ class TrainingConfig(_Section):
     warmup_steps: Annotated[int, Field(ge=0)] = Field(1000, description="random-action steps")
     checkpoint_every: Annotated[int, Field(ge=1)] = Field(50, description="episodes per checkpoint")
     beta: Positive | None = Field(None, description="attention temperature; None = sqrt(63)")
+    share_parameters: bool = Field(
+        False,
+        description="one set of networks (policy, twin Q, V) for all agents; the paper trains "
+        "one per agent. Observations carry no agent index, so exchangeable agents learn from "
+        "N times the samples per network",
+    )
     threads: Annotated[int, Field(ge=0, le=1024)] = Field(
         0, description="torch threads for training (0: every core this process may use)"
     )
@@ -188,7 +223,9 @@ class EvaluationConfig(_Section):
 class Scenario(_Section):
     name: str = Field("unnamed", description="label used in outputs")
     description: str = Field("", description="free text")
-    method: str = Field("isha3", description="vanilla, mhaK or ishaK (e.g. mha3, isha1)")
+    method: str = Field(
+        "isha3", description="none (no communication), vanilla, mhaK or ishaK (e.g. mha3, isha1)"
+    )
     seed: Annotated[int, Field(ge=0)] = Field(0, description="seed of starts, wind, LoS draws")
     world: WorldConfig = WorldConfig()
     radio: RadioConfig = RadioConfig()
@@ -205,7 +242,7 @@ class Scenario(_Section):
     @classmethod
     def _known_method(cls, v: str):
         if not METHOD_PATTERN.match(v):
-            raise ValueError("must be vanilla, mhaK or ishaK with K >= 1")
+            raise ValueError("must be none, vanilla, mhaK or ishaK with K >= 1")
         return v
 
     @model_validator(mode="after")
@@ -224,6 +261,15 @@ class Scenario(_Section):
                         "world.start.cluster_center_m", list(w.start.cluster_center_m),
                         "outside world.area_m",
                     )
+        if w.start.mode == "crossing":
+            (cx, cy), sp = w.start.crossing_center_m, w.start
+            reach = sp.crossing_radius_m + sp.crossing_radius_jitter_m
+            if not (reach <= cx <= w.area_m[0] - reach and reach <= cy <= w.area_m[1] - reach):
+                raise _keyed(
+                    "world.start.crossing_center_m", list(sp.crossing_center_m),
+                    f"the crossing circle (radius {sp.crossing_radius_m:g} m + jitter "
+                    f"{sp.crossing_radius_jitter_m:g} m) must lie inside world.area_m",
+                )
         corners = [(x, y) for x in (0.0, w.area_m[0]) for y in (0.0, w.area_m[1])]
         far = max(math.dist(c, r.bs_position_m) for c in corners)
         if far > 4000.0:

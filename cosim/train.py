@@ -54,7 +54,7 @@ import torch
 
 from agents.replay import ReplayBuffer
 from agents.sac import SACConfig, SACLearner
-from agents.spaces import ACT_DIM, OBS_DIM
+from agents.spaces import ACT_DIM
 from helper.batched import StackedMessages
 
 from .atomic import write_bytes_atomic, write_csv_atomic, write_json_atomic
@@ -75,6 +75,7 @@ LOG_COLUMNS = (
     "episode", "env_steps", "reward", "collision_risk", "arrived_fraction",
     "travel_time_mean_s", "travel_time_max_s", "steps", "wall_s", "updates", *STAT_KEYS,
 )
+ARRIVAL_BAR = 0.95  # validation: arrivals count up to this, then collision risk decides
 _STREAMS = {"env": 1, "act": 2, "replay": 3, "learner": 4}
 
 
@@ -184,7 +185,9 @@ class Trainer:
         if method.startswith("isha") and int(method[4:]) > n - 1:
             raise ValueError(f"method: {method} needs K <= num_uavs - 1 = {n - 1}")
         self.config = _sac_config(scn)
-        self.policy = Policy.fresh(method, n, seed=self.seed, **helper_options(scn))
+        self.policy = Policy.fresh(method, n, seed=self.seed, obs_dim=self.world_params.obs_dim,
+                                   share_parameters=bool(t.share_parameters),
+                                   **helper_options(scn))
         self.policy.meta.update({"trained": True, "scenario": scn.name, "seed": self.seed})
         self.gens = {k: _generator(self.seed, k) for k in ("env", "act", "replay")}
         self.learner = SACLearner(
@@ -194,7 +197,7 @@ class Trainer:
             self.config,
             generator=_generator(self.seed, "learner"),
         )
-        self.buffer = ReplayBuffer(int(t.buffer_size), n, OBS_DIM, ACT_DIM)
+        self.buffer = ReplayBuffer(int(t.buffer_size), n, self.world_params.obs_dim, ACT_DIM)
         self.world = World(self.world_params, n_envs=self.n_envs)
         n_e = self.n_envs
         self.episode = 0  # finished episodes
@@ -210,6 +213,7 @@ class Trainer:
         self.validation: list[dict[str, Any]] = []  # one row per validated checkpoint
         self.best: dict[str, Any] | None = None  # the best validated checkpoint so far
         self._stop = False
+        self.stopped_by = "episodes"  # or "time budget"
         self.on_step: Callable[[Trainer], None] | None = None  # test hook, after every env step
 
     # ------------------------------------------------------------------ control
@@ -244,7 +248,7 @@ class Trainer:
         if self.env_steps < t.warmup_steps:
             a = torch.rand(obs.shape[:-1] + (ACT_DIM,), generator=self.gens["act"]) * 2 - 1
         else:
-            a = self.learner.act(obs, generator=self.gens["act"])
+            a = self.learner.act(obs, generator=self.gens["act"], flying=active)
         a = a * active.unsqueeze(-1)
         next_obs, reward, info = world.step(a, self.dt, self.gens["env"])
         idx = live.nonzero().squeeze(1)
@@ -289,8 +293,12 @@ class Trainer:
         self.stat_count = 0
 
     # ------------------------------------------------------------------ run
-    def run(self, episodes: int, progress: bool | None = None) -> dict[str, Any]:
-        """Train until ``episodes`` episodes are done in total (counting resumed ones)."""
+    def run(
+        self, episodes: int, progress: bool | None = None, time_budget_s: float | None = None
+    ) -> dict[str, Any]:
+        """Train until ``episodes`` episodes are done in total (counting resumed ones), or until
+        the training wall time (counting resumed runs) reaches ``time_budget_s``; either way
+        the end is a clean stop with a checkpoint (and, with validation, policy_best.pt)."""
         if episodes < 1:
             raise ValueError(f"episodes: must be >= 1, got {episodes}")
         every = int(self.scn.training.checkpoint_every)
@@ -317,6 +325,9 @@ class Trainer:
                             self.save()
                     if self._stop:
                         raise KeyboardInterrupt
+                    if time_budget_s is not None and self.wall_s >= time_budget_s:
+                        self.stopped_by = "time budget"
+                        break
             self.save()
         except KeyboardInterrupt as exc:
             # a clean stop (end of an env step) is saved; a hard abort may have hit the middle
@@ -342,6 +353,7 @@ class Trainer:
             "reward": mean("reward"),
             "arrived_fraction": mean("arrived_fraction"),
             "collision_risk": mean("collision_risk"),
+            "stopped_by": self.stopped_by,
         }
 
     # ------------------------------------------------------------------ files
@@ -353,9 +365,10 @@ class Trainer:
         """Checkpoint, execution-only policy and learning curve, each written atomically.
 
         With ``training.validation_episodes`` > 0 (and ``validate``), the policy is first flown
-        deterministically from that many starts of the validation stream; the best so far (most
-        arrivals, then least collision risk, then shortest mean travel time) is written to
-        ``policy_best.pt``. A Ctrl-C save skips it (the next periodic checkpoint validates)."""
+        deterministically from that many starts of the validation stream; the best so far is
+        written to ``policy_best.pt`` (the most arrivals up to :data:`ARRIVAL_BAR`, then the least
+        collision risk, then arrivals, then the shortest travel time). A Ctrl-C save skips it
+        (the next periodic checkpoint validates)."""
         self.out.mkdir(parents=True, exist_ok=True)
         self.policy.meta.update({"episodes": self.episode, "updates": self.updates})
         k = int(self.scn.training.validation_episodes)
@@ -379,7 +392,10 @@ class Trainer:
         row = {"episode": self.episode, "updates": self.updates, "wall_s": round(self.wall_s, 3),
                **res}
         self.validation.append(row)
-        key = [res["arrived_fraction"], -res["collision_risk"], -res["travel_time_mean_s"]]
+        # arrivals first up to the bar (0.95), then the least collision risk: a policy that
+        # arrives by flying through the others must not win over one that avoids them
+        arr = res["arrived_fraction"]
+        key = [min(arr, ARRIVAL_BAR), -res["collision_risk"], arr, -res["travel_time_mean_s"]]
         if self.best is None or key > list(self.best["key"]):
             self.best = {**row, "key": key}
             meta_before = dict(self.policy.meta)
@@ -643,8 +659,12 @@ def train(
     threads: int | None = None,
     progress: bool | None = None,
     command: list[str] | None = None,
+    time_budget_min: float | None = None,
 ) -> dict[str, Any]:
-    """Train ``method`` on ``scn`` into ``out_dir`` (module docstring); returns a summary."""
+    """Train ``method`` on ``scn`` into ``out_dir`` (module docstring); returns a summary.
+    ``time_budget_min``: stop cleanly once the training wall time reaches it."""
+    if time_budget_min is not None and not time_budget_min > 0:
+        raise ValueError(f"--time-budget: must be > 0 minutes, got {time_budget_min}")
     out = Path(out_dir)
     trainer = Trainer(scn, method, out, seed=seed, threads=threads)
     if resume:
@@ -658,4 +678,5 @@ def train(
     if total < 1:
         raise ValueError(f"--episodes: must be >= 1, got {total}")
     trainer.write_manifest(command if command is not None else command_line(), resume)
-    return trainer.run(total, progress=progress)
+    budget = None if time_budget_min is None else 60.0 * float(time_budget_min)
+    return trainer.run(total, progress=progress, time_budget_s=budget)

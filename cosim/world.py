@@ -1,11 +1,15 @@
 """The UAV world (plant): E environments x N UAVs stepped as one batch, in torch.
 
 Each environment holds ``N`` UAVs flying at a common altitude over the region
-``[0, area_x] x [0, area_y]`` towards a common destination. The state of a UAV is its position
-``p`` (m) and its air-relative velocity ``v`` (m/s); the control is a normalised acceleration
-(``agents.spaces.ACT_DIM`` = 2, norm clipped to 1, scaled by ``max_accel_mps2``), held for the
-whole control interval. The world integrates an interval ``dt`` in ``ceil(dt / substep_s)`` equal
-sub-steps (see :mod:`agents.kinematics` for the integrator and the wind models), so a 1.0 s step
+``[0, area_x] x [0, area_y]``, each towards its destination: the paper's common destination
+``destination_m``, or, with ``start.mode: crossing``, the antipodal point of its start on a
+circle (routes meet near the centre). The state of a UAV is its position ``p`` (m) and its
+air-relative velocity ``v`` (m/s); the control is a normalised acceleration
+(``agents.spaces.ACT_DIM`` = 2, norm clipped to 1, scaled by ``max_accel_mps2``), held until the
+UAV's next action takes effect. :meth:`World.step` takes per-UAV switching times inside the
+interval (causal timing: the co-simulation applies an action when the agent has computed it,
+after its downlink); until its switch a UAV holds its previous action. The world integrates an
+interval ``dt`` in ``ceil(dt / substep_s)`` equal sub-steps (see :mod:`agents.kinematics` for the integrator and the wind models), so a 1.0 s step
 is computed like ten 0.1 s steps. Wind is independent per UAV and axis and moves the UAV
 without changing its air-relative velocity. There is no boundary: a UAV can leave the region.
 
@@ -20,10 +24,14 @@ Reward (paper, System Model), per UAV ``n`` active at the start of the step, eva
 state at the *end* of the step (at the arrival point for a UAV that arrived during the step)::
 
     d(x)  = max(x, min_distance_m) / distance_unit_m
-    r+    = min(d(|p_n - p_g|) ** -0.5, goal_cap)
+    r+    = min(d(|p_n - p_g,n|) ** -0.5, goal_cap)
     r-    = -(collision_weight / N) * sum_{m != n, m active at the end of the step}
                 d(|p_n - p_m|) ** -0.5
-    r     = r+ + r-
+    rc    = -collision_penalty * sum_{m != n, active} max(0, 1 - |p_n - p_m| / safety_radius_m)
+    r     = r+ + r- + rc
+
+(``rc`` is ours, 0 in the paper scenario: a cost that SAC cannot trade against travel time,
+for benchmarks where avoiding each other must be learnt.)
 
 ``N`` is ``num_uavs`` (fixed, as in the paper's 1/N); ``min_distance_m`` guards the singularity.
 
@@ -33,12 +41,13 @@ Episode end: an environment is ``done`` when all its UAVs arrived or its time re
 last sub-step integrates less than ``substep_s`` past it). A done environment is inert (state
 frozen, reward 0, no metric updates) until it is reset (``reset(env_mask=...)`` resets a subset).
 
-Metrics (DESIGN.md, "Metrics"), accumulated once per step (= one control round) at its end:
+Metrics (DESIGN.md, "Metrics"), sampled at the end of every integration sub-step (so a 1 s
+control round is sampled ten times with 0.1 s sub-steps, and a contact inside a round is seen):
 
-* collision risk: over (UAV, round) samples of UAVs active at the end of the round, the fraction
-  whose nearest *active* other UAV is closer than ``collision_radius_m`` (strictly);
+* collision risk: over (UAV, sub-step) samples of UAVs active at the end of the sub-step, the
+  fraction whose nearest *active* other UAV is closer than ``collision_radius_m`` (strictly);
 * collision events: onsets per pair of active UAVs, i.e. the pair's distance was
-  ``>= collision_radius_m`` at the previous round end (or at reset) and is ``<`` now; a pair that
+  ``>= collision_radius_m`` at the previous sample (or at reset) and is ``<`` now; a pair that
   separates and closes in again counts again;
 * travel time: per UAV, the (interpolated) first arrival time; UAVs that never arrive are
   counted at the horizon and flagged (``never_arrived``).
@@ -84,7 +93,7 @@ __all__ = [
 TIME_EPS_S = 1e-6
 """Tolerance (s) of horizon comparisons (float time accumulated over many steps)."""
 
-START_MODES = ("uniform", "clustered")
+START_MODES = ("uniform", "clustered", "crossing")
 _MAX_START_RETRIES = 1000
 
 
@@ -114,12 +123,23 @@ class StartParams:
     """Initial positions. ``uniform``: uniform over the region. ``clustered``: uniform over the
     disc of ``cluster_radius_m`` around ``cluster_center_m`` (the paper's trajectory figure, UAVs
     starting close together). Both keep every pair at least ``min_separation_m`` apart, stay in
-    the region and start outside the arrival disc (rejection sampling)."""
+    the region and start outside the arrival disc (rejection sampling).
+
+    ``crossing``: the circle of ``crossing_radius_m`` around ``crossing_center_m`` is cut into N
+    equal slots with a random rotation; the UAVs take the slots in a random order (so its index
+    tells a UAV nothing about where the others are), each at a uniform angle inside the central
+    ``crossing_angle_jitter`` fraction of its slot and at a radius jittered uniformly by
+    ``+- crossing_radius_jitter_m``; each flies to the antipodal point of its start
+    (``2 c - p0``), so all routes pass near the centre, at times that differ by the jitter."""
 
     mode: str = "uniform"
     cluster_center_m: tuple[float, float] = (800.0, 800.0)
     cluster_radius_m: float = 60.0
     min_separation_m: float = 20.0
+    crossing_center_m: tuple[float, float] = (500.0, 500.0)
+    crossing_radius_m: float = 250.0
+    crossing_radius_jitter_m: float = 0.0
+    crossing_angle_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", str(self.mode))
@@ -128,6 +148,17 @@ class StartParams:
         )
         object.__setattr__(self, "cluster_radius_m", float(self.cluster_radius_m))
         object.__setattr__(self, "min_separation_m", float(self.min_separation_m))
+        object.__setattr__(
+            self, "crossing_center_m", _pair(self.crossing_center_m, "crossing_center_m")
+        )
+        for name in ("crossing_radius_m", "crossing_radius_jitter_m", "crossing_angle_jitter"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if self.crossing_radius_m <= 0:
+            raise ValueError("start.crossing_radius_m must be > 0")
+        if not 0 <= self.crossing_radius_jitter_m < self.crossing_radius_m:
+            raise ValueError("start.crossing_radius_jitter_m must be in [0, crossing_radius_m)")
+        if not 0 <= self.crossing_angle_jitter <= 1:
+            raise ValueError("start.crossing_angle_jitter must be in [0, 1]")
         if self.mode not in START_MODES:
             raise ValueError(f"start.mode must be one of {START_MODES}, got {self.mode!r}")
         if self.cluster_radius_m <= 0:
@@ -176,10 +207,17 @@ class RewardParams:
     distance_unit_m: float = 1.0
     collision_weight: float = 1.0
     min_distance_m: float = 1.0
+    collision_penalty: float = 0.0
+    safety_radius_m: float = 30.0
 
     def __post_init__(self) -> None:
-        for name in ("goal_cap", "distance_unit_m", "collision_weight", "min_distance_m"):
+        for name in ("goal_cap", "distance_unit_m", "collision_weight", "min_distance_m",
+                     "collision_penalty", "safety_radius_m"):
             object.__setattr__(self, name, float(getattr(self, name)))
+        if self.collision_penalty < 0:
+            raise ValueError("reward.collision_penalty must be >= 0")
+        if self.safety_radius_m <= 0:
+            raise ValueError("reward.safety_radius_m must be > 0")
         if self.goal_cap <= 0:
             raise ValueError("reward.goal_cap must be > 0")
         if self.distance_unit_m <= 0:
@@ -214,8 +252,10 @@ class WorldParams:
     horizon_s: float = 200.0
     substep_s: float = 0.1
     reward: RewardParams = field(default_factory=RewardParams)
+    observe_position: bool = False
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "observe_position", bool(self.observe_position))
         num = self.num_uavs
         if isinstance(num, bool) or int(num) != num:
             raise ValueError(f"num_uavs must be an integer, got {num!r}")
@@ -249,6 +289,17 @@ class WorldParams:
         for name in ("max_accel_mps2", "arrival_radius_m", "collision_radius_m", "altitude_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
+        if self.start.mode == "crossing":
+            sp = self.start
+            (cx, cy), r = sp.crossing_center_m, sp.crossing_radius_m + sp.crossing_radius_jitter_m
+            if not (r <= cx <= self.area_m[0] - r and r <= cy <= self.area_m[1] - r):
+                raise ValueError("start.crossing_center_m: the crossing circle (radius plus "
+                                 "jitter) must lie inside the region")
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation size: :data:`OBS_DIM`, plus 2 with ``observe_position``."""
+        return OBS_DIM + (2 if self.observe_position else 0)
 
     @property
     def area_scale_m(self) -> float:
@@ -284,6 +335,7 @@ class EpisodeMetrics:
     """Per-environment accumulators of the DESIGN.md metrics (one sample per UAV per round)."""
 
     def __init__(self, n_envs: int, n_uavs: int, device: torch.device | str = "cpu") -> None:
+        # risk_* count (UAV, sub-step) samples, rounds count control rounds
         z = dict(dtype=torch.int64, device=device)
         self.rounds = torch.zeros(n_envs, **z)
         self.risk_samples = torch.zeros(n_envs, n_uavs, **z)
@@ -304,9 +356,12 @@ class EpisodeMetrics:
             else:
                 t[env_mask] = 0
 
-    def update(self, live: torch.Tensor, active: torch.Tensor, at_risk: torch.Tensor) -> None:
-        """One round: ``live`` (E,), ``active``/``at_risk`` (E, N) samples."""
+    def count_round(self, live: torch.Tensor) -> None:
+        """One control round of the environments where ``live`` (E,)."""
         self.rounds += live.to(torch.int64)
+
+    def sample(self, active: torch.Tensor, at_risk: torch.Tensor) -> None:
+        """One sub-step sample: ``active``/``at_risk`` (E, N)."""
         self.risk_samples += active.to(torch.int64)
         self.risk_hits += at_risk.to(torch.int64)
 
@@ -325,7 +380,8 @@ def summarize(metrics: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> dict[
     is given, e.g. one per evaluation episode).
 
     * ``arrived_fraction``: arrived UAVs / all UAVs;
-    * ``collision_risk``: at-risk samples / all (active UAV, round) samples, pooled (0 if none);
+    * ``collision_risk``: at-risk samples / all (active UAV, sub-step) samples, pooled (0 if
+      none);
     * ``collision_events``: total onsets;
     * ``travel_time_mean_s``: mean over all UAVs of the travel time (horizon if never arrived);
     * ``travel_time_max_s``: per environment (episode) the max over its UAVs (the mission
@@ -355,8 +411,9 @@ def summarize(metrics: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> dict[
 class World:
     """Batched UAV plant. See the module docstring for the model.
 
-    Shapes: E = ``n_envs``, N = ``params.num_uavs``. Observations ``(E, N, OBS_DIM)``:
-    ``((p - p_goal) / area_scale, v / max_speed)``; actions ``(E, N, ACT_DIM)``.
+    Shapes: E = ``n_envs``, N = ``params.num_uavs``. Observations ``(E, N, obs_dim)``:
+    ``((p - p_goal,n) / area_scale, v / max_speed)`` and, with ``observe_position``,
+    ``(p - area centre) / area_scale``; actions ``(E, N, ACT_DIM)``.
     """
 
     def __init__(
@@ -377,8 +434,8 @@ class World:
         self.dtype = dtype
         E, N = self.n_envs, self.n_uavs
         fk = dict(dtype=dtype, device=self.device)
-        self._goal = torch.tensor(params.destination_m, **fk)
         self._area = torch.tensor(params.area_m, **fk)
+        self._centre = self._area / 2
         self._upper = torch.ones(N, N, dtype=torch.bool, device=self.device).triu(1)
         self._eye_inf = torch.zeros(N, N, **fk).fill_diagonal_(math.inf)
         self._any_contact = False
@@ -387,6 +444,9 @@ class World:
         self.position = torch.zeros(E, N, 2, **fk)
         self.velocity = torch.zeros(E, N, 2, **fk)
         self.wind_mps = torch.zeros(E, N, 2, **fk)
+        # each UAV's destination (the common one unless the start mode gives its own)
+        self.destination = torch.tensor(params.destination_m, **fk).expand(E, N, 2).clone()
+        self.action = torch.zeros(E, N, ACT_DIM, **fk)  # held until the next switch
         self.arrived = torch.zeros(E, N, dtype=torch.bool, device=self.device)
         self.arrival_time_s = torch.full((E, N), math.nan, dtype=torch.float64, device=self.device)
         self.time_s = torch.zeros(E, dtype=torch.float64, device=self.device)
@@ -418,17 +478,53 @@ class World:
             raise ValueError(f"env_mask must be a bool tensor of shape ({self.n_envs},)")
         return m
 
+    def _sample_crossing(
+        self, k: int, gen: torch.Generator | Sequence[torch.Generator]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Crossing starts and their antipodal destinations, ``(k, N, 2)`` each (StartParams).
+        A configuration with a pair closer than ``min_separation_m`` is redrawn whole."""
+        sp, N = self.params.start, self.n_uavs
+        fk = dict(dtype=self.dtype, device=self.device)
+        c = torch.tensor(sp.crossing_center_m, **fk)
+        lower = self._upper.T
+
+        def draw() -> torch.Tensor:
+            u = standard_uniform((k, N, 4), gen, **fk)
+            slot = torch.argsort(u[..., 0], dim=-1).to(self.dtype)  # a random slot per UAV
+            rot = u[:, :1, 1] * (2.0 * math.pi)  # one rotation per environment
+            within = (u[..., 2] - 0.5) * sp.crossing_angle_jitter
+            th = rot + (slot + within) * (2.0 * math.pi / N)
+            r = sp.crossing_radius_m + (2.0 * u[..., 3] - 1.0) * sp.crossing_radius_jitter_m
+            return c + torch.stack((r * torch.cos(th), r * torch.sin(th)), dim=-1)
+
+        pos = draw()
+        for _ in range(_MAX_START_RETRIES):
+            d = torch.linalg.vector_norm(pos[:, :, None, :] - pos[:, None, :, :], dim=-1)
+            bad = ((d < sp.min_separation_m) & lower).any(-1).any(-1)
+            if not bool(bad.any()):
+                return pos, 2.0 * c - pos
+            pos = torch.where(bad[:, None, None], draw(), pos)
+        raise RuntimeError(
+            f"could not place {N} UAVs on the crossing circle (min separation "
+            f"{sp.min_separation_m} m) after {_MAX_START_RETRIES} retries; enlarge "
+            "crossing_radius_m or reduce num_uavs/min_separation_m/crossing_angle_jitter"
+        )
+
     def _sample_starts(
         self, k: int, gen: torch.Generator | Sequence[torch.Generator]
-    ) -> torch.Tensor:
-        """Rejection-sampled start positions ``(k, N, 2)``, vectorised over environments.
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Start positions and destinations ``(k, N, 2)``, vectorised over environments.
 
-        Every iteration redraws (all of) the UAVs that violate a constraint against a
-        lower-indexed UAV, so the configuration converges like random sequential adsorption.
+        Uniform and clustered starts are rejection-sampled: every iteration redraws (all of)
+        the UAVs that violate a constraint against a lower-indexed UAV, so the configuration
+        converges like random sequential adsorption; their destination is the common one.
         """
         sp = self.params.start
         N = self.n_uavs
         fk = dict(dtype=self.dtype, device=self.device)
+        if sp.mode == "crossing":
+            return self._sample_crossing(k, gen)
+        goal = torch.tensor(self.params.destination_m, **fk)
 
         def draw() -> torch.Tensor:
             u = standard_uniform((k, N, 2), gen, **fk)
@@ -444,13 +540,13 @@ class World:
         for _ in range(_MAX_START_RETRIES):
             out = ((pos < 0) | (pos > self._area)).any(-1)
             near_goal = (
-                torch.linalg.vector_norm(pos - self._goal, dim=-1) <= self.params.arrival_radius_m
+                torch.linalg.vector_norm(pos - goal, dim=-1) <= self.params.arrival_radius_m
             )
             d = torch.linalg.vector_norm(pos[:, :, None, :] - pos[:, None, :, :], dim=-1)
             crowded = ((d < sp.min_separation_m) & lower).any(-1)
             bad = out | near_goal | crowded
             if not bool(bad.any()):
-                return pos
+                return pos, goal.expand(k, N, 2).clone()
             pos = torch.where(bad[..., None], draw(), pos)
         raise RuntimeError(
             f"could not place {N} UAVs ({sp.mode} start, min separation {sp.min_separation_m} m) "
@@ -465,12 +561,14 @@ class World:
         env_mask: torch.Tensor | None = None,
         positions: Any = None,
         velocities: Any = None,
+        destinations: Any = None,
     ) -> torch.Tensor:
         """Start new episodes (all environments, or those where ``env_mask`` is True).
 
         Start positions are sampled (``params.start``) unless ``positions`` ``(E, N, 2)`` are
         given (hand-built scenarios; UAVs given inside the arrival disc count as arrived at 0 s).
-        ``velocities`` default to 0. The generator (or sequence of E generators) is kept for the
+        ``velocities`` default to 0; ``destinations`` (with ``positions``) default to the
+        common ``destination_m``. Held actions start at 0. The generator (or sequence of E generators) is kept for the
         following steps. Returns the observations ``(E, N, OBS_DIM)``.
         """
         wind = self.params.wind
@@ -487,11 +585,15 @@ class World:
         fk = dict(dtype=self.dtype, device=self.device)
         if positions is None:
             if isinstance(gen, torch.Generator):
-                new_p = self._sample_starts(k, gen)
+                new_p, new_g = self._sample_starts(k, gen)
             else:
-                new_p = torch.cat([self._sample_starts(1, gen[int(i)]) for i in idx])
+                drawn = [self._sample_starts(1, gen[int(i)]) for i in idx]
+                new_p = torch.cat([p for p, _ in drawn])
+                new_g = torch.cat([g for _, g in drawn])
         else:
             new_p = torch.as_tensor(positions, **fk).expand(E, N, 2)[idx]
+            goal = self.params.destination_m if destinations is None else destinations
+            new_g = torch.as_tensor(goal, **fk).expand(E, N, 2)[idx]
         if velocities is None:
             new_v = torch.zeros(k, N, 2, **fk)
         else:
@@ -508,8 +610,10 @@ class World:
         self.position[idx] = new_p
         self.velocity[idx] = new_v
         self.wind_mps[idx] = new_w
+        self.destination[idx] = new_g
+        self.action[idx] = 0.0
         inside = (
-            torch.linalg.vector_norm(new_p - self._goal, dim=-1) <= self.params.arrival_radius_m
+            torch.linalg.vector_norm(new_p - new_g, dim=-1) <= self.params.arrival_radius_m
         )
         self.arrived[idx] = inside
         self.arrival_time_s[idx] = torch.where(
@@ -533,12 +637,15 @@ class World:
         return self.observe()
 
     def observe(self) -> torch.Tensor:
-        """Observations ``(E, N, OBS_DIM)``: ``((p - p_goal) / area_scale, v / max_speed)``."""
-        rel = (self.position - self._goal) / self.params.area_scale_m
+        """Observations ``(E, N, obs_dim)``: ``((p - p_goal,n) / area_scale, v / max_speed)``,
+        then ``(p - area centre) / area_scale`` with ``observe_position``. Own state only: a
+        UAV senses nobody else; what it knows of the others comes in the helper's message."""
+        scale = self.params.area_scale_m
+        rel = (self.position - self.destination) / scale
         vel = torch.clamp(self.velocity / self.params.max_speed_mps, -1.0, 1.0)
-        obs = torch.cat((rel, vel), dim=-1)
-        assert obs.shape[-1] == OBS_DIM
-        return obs
+        parts = (rel, vel, (self.position - self._centre) / scale) if (
+            self.params.observe_position) else (rel, vel)
+        return torch.cat(parts, dim=-1)
 
     @staticmethod
     def _pair_distances(p: torch.Tensor) -> torch.Tensor:
@@ -557,16 +664,21 @@ class World:
         action: Any,
         dt_s: float = 0.1,
         generator: torch.Generator | Sequence[torch.Generator] | None = None,
+        switch_s: Any = None,
     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
-        """Hold ``action`` ``(E, N, ACT_DIM)`` for ``dt_s`` seconds.
+        """Advance ``dt_s`` seconds; ``action`` ``(E, N, ACT_DIM)`` takes effect per UAV at
+        ``switch_s`` ``(E, N)`` seconds after the step's start (clamped to ``[0, dt_s]``);
+        before that the UAV holds its previous action (:attr:`action`). ``switch_s=None``: at
+        once (training and the perfect-channel evaluation: the message arrives with no delay).
 
-        Returns ``(obs (E, N, OBS_DIM), reward (E, N), info)`` (reward: module docstring).
+        Returns ``(obs (E, N, obs_dim), reward (E, N), info)`` (reward: module docstring).
         ``info``: ``time_s`` (E,), ``done`` (E,), ``arrived`` (E, N, cumulative),
         ``just_arrived``, ``truncated`` (horizon reached, not arrived), ``active`` (not arrived,
         environment live), ``arrival_time_s`` (NaN until arrival), ``distance_to_goal_m``,
         ``nearest_m`` (nearest active other UAV, inf if none), ``at_risk``, ``r_plus``,
-        ``r_minus`` (all E, N), ``collision_onsets`` (E,), ``wind_mps`` (E, N, 2: OU state, or
-        the last sub-step's mean wind velocity for ``gaussian``), ``n_substeps`` (int),
+        ``r_minus`` (all E, N; ``r_minus`` includes the collision penalty),
+        ``collision_onsets`` (E, over the step's sub-steps), ``wind_mps`` (E, N, 2: OU state,
+        or the last sub-step's mean wind velocity for ``gaussian``), ``n_substeps`` (int),
         ``substep_s`` (float, the sub-step length used).
         """
         if not self._was_reset:
@@ -580,8 +692,9 @@ class World:
         if a.shape != (E, N, ACT_DIM):
             raise ValueError(f"action must have shape {(E, N, ACT_DIM)}, got {tuple(a.shape)}")
         acc = action_to_accel(a, prm.max_accel_mps2)
-        wind = prm.wind
-        windy = wind.model != "none" and wind.std_mps > 0
+        switch = self._switch_times(switch_s, dt)
+        acc_old = None if switch is None else action_to_accel(self.action, prm.max_accel_mps2)
+        windy = prm.wind.model != "none" and prm.wind.std_mps > 0
         gen = self._resolve_generator(generator, windy)
 
         n_sub = self.n_substeps(dt)
@@ -589,111 +702,174 @@ class World:
         live = ~self.done
         rewarded = live[:, None] & ~self.arrived
         t0 = self.time_s
-        p, v, w = self.position, self.velocity, self.wind_mps
-        arrived = self.arrived
-        arrival_time = self.arrival_time_s
-        just_arrived = torch.zeros_like(arrived)
+        just_arrived = torch.zeros_like(self.arrived)
         steps_on = torch.zeros(E, dtype=torch.float64, device=self.device)
         horizon = prm.horizon_s - TIME_EPS_S
-
+        onsets = torch.zeros(E, dtype=torch.int64, device=self.device)
         for i in range(n_sub):
             env_on = live & (t0 + i * h < horizon)
-            moving = env_on[:, None] & ~arrived
-            p1, v1 = integrate_substep(p, v, acc, h, prm.max_speed_mps)
-            if windy and wind.model == "gaussian":
-                disp = gaussian_wind_displacement(
-                    (E, N, 2), h, wind.std_mps, gen, dtype=self.dtype, device=self.device
-                )
-                w = disp / h
-                p1 = p1 + disp
-            elif windy:  # ou
-                w, disp = ou_step(w, h, wind.tau_s, wind.std_mps, gen)
-                p1 = p1 + disp
-            # cheap necessary condition before the exact segment/disc test (triangle inequality)
-            reach = _norm2(p - self._goal) <= prm.arrival_radius_m + _norm2(p1 - p)
-            if bool((moving & reach).any()):
-                hit, s = first_disc_entry(p, p1, self._goal, prm.arrival_radius_m)
-                newly = moving & hit
-                s3 = s[..., None]
-                p1 = torch.where(newly[..., None], p + s3 * (p1 - p), p1)
-                v1 = torch.where(newly[..., None], v + s3 * (v1 - v), v1)
-                arrival_time = torch.where(
-                    newly, t0[:, None] + (i + s.to(torch.float64)) * h, arrival_time
-                )
-                arrived = arrived | newly
-                just_arrived = just_arrived | newly
-            m3 = moving[..., None]
-            p = torch.where(m3, p1, p)
-            v = torch.where(m3, v1, v)
+            just_arrived |= self._substep(i, h, env_on, acc, acc_old, switch, gen)
             steps_on = steps_on + env_on.to(torch.float64)
+            if i + 1 < n_sub:  # the last sub-step is sampled below, with the reward's distances
+                active_i = env_on[:, None] & ~self.arrived
+                d_i = self._masked_distances(self.position, active_i)
+                onsets += self._sample_contacts(d_i, env_on, active_i)[2]
 
-        self.position, self.velocity, self.wind_mps = p, v, w
-        self.arrived, self.arrival_time_s = arrived, arrival_time
         self.time_s = torch.where(live, torch.clamp(t0 + steps_on * h, max=prm.horizon_s), t0)
         timeout = self.time_s >= horizon
-        self.done = self.done | (live & (arrived.all(-1) | timeout))
+        self.done = self.done | (live & (self.arrived.all(-1) | timeout))
+        self.action = torch.where(live[:, None, None], a, self.action)
 
-        # ---- reward and metrics on the end-of-step state
-        rw = prm.reward
-        active = live[:, None] & ~arrived
-        d_goal = _norm2(p - self._goal)
+        active = live[:, None] & ~self.arrived
+        d_m = self._masked_distances(self.position, active, out=True)
+        reward, r_plus, r_minus, d_goal = self._reward(d_m, active, rewarded)
+        last_on = live & (t0 + (n_sub - 1) * h < horizon)
+        nearest, at_risk, last_onsets = self._sample_contacts(d_m, last_on, active & last_on[:, None])
+        onsets += last_onsets
+        self._metrics.count_round(live)
+
+        info = {
+            "time_s": self.time_s,
+            "done": self.done,
+            "arrived": self.arrived,
+            "just_arrived": just_arrived,
+            "truncated": timeout[:, None] & ~self.arrived,
+            "active": active,
+            "arrival_time_s": self.arrival_time_s,
+            "distance_to_goal_m": d_goal,
+            "nearest_m": nearest.masked_fill(~active, math.inf),
+            "at_risk": at_risk,
+            "r_plus": r_plus,
+            "r_minus": r_minus,
+            "collision_onsets": onsets,
+            "wind_mps": self.wind_mps,
+            "n_substeps": n_sub,
+            "substep_s": h,
+        }
+        return self.observe(), reward, info
+
+    # ------------------------------------------------------------------ step stages
+    def _switch_times(self, switch_s: Any, dt: float) -> torch.Tensor | None:
+        """``(E, N)`` switching offsets in ``[0, dt]``, or None when every UAV switches at the
+        start (the fast path: one acceleration for the whole interval)."""
+        if switch_s is None:
+            return None
+        sw = torch.as_tensor(switch_s, dtype=torch.float64, device=self.device)
+        if sw.shape != (self.n_envs, self.n_uavs):
+            raise ValueError(f"switch_s must have shape {(self.n_envs, self.n_uavs)}, "
+                             f"got {tuple(sw.shape)}")
+        if not bool(torch.isfinite(sw).all()):
+            raise ValueError("switch_s contains NaN or inf")
+        sw = sw.clamp(0.0, dt)
+        return sw if bool((sw > 0).any()) else None
+
+    def _substep(
+        self, i: int, h: float, env_on: torch.Tensor, acc: torch.Tensor,
+        acc_old: torch.Tensor | None, switch: torch.Tensor | None, gen: Any,
+    ) -> torch.Tensor:
+        """Integrate sub-step ``i`` (kinematics, wind, arrival) in place; returns the UAVs that
+        arrived in it. A UAV whose switch falls inside the sub-step integrates its old action
+        up to the switch and the new one after it (exact piecewise-constant acceleration)."""
+        prm, wind = self.params, self.params.wind
+        p, v, w = self.position, self.velocity, self.wind_mps
+        moving = env_on[:, None] & ~self.arrived
+        if switch is None:
+            p1, v1 = integrate_substep(p, v, acc, h, prm.max_speed_mps)
+        else:
+            f = ((switch - i * h) / h).clamp(0.0, 1.0).to(self.dtype)[..., None]
+            pm, vm = integrate_substep(p, v, acc_old, f * h, prm.max_speed_mps)
+            p1, v1 = integrate_substep(pm, vm, acc, (1.0 - f) * h, prm.max_speed_mps)
+        if wind.model != "none" and wind.std_mps > 0:
+            if wind.model == "gaussian":
+                disp = gaussian_wind_displacement(
+                    p.shape, h, wind.std_mps, gen, dtype=self.dtype, device=self.device
+                )
+                w = disp / h
+            else:  # ou
+                w, disp = ou_step(w, h, wind.tau_s, wind.std_mps, gen)
+            p1 = p1 + disp
+        goal = self.destination
+        newly = torch.zeros_like(moving)
+        # cheap necessary condition before the exact segment/disc test (triangle inequality)
+        reach = _norm2(p - goal) <= prm.arrival_radius_m + _norm2(p1 - p)
+        if bool((moving & reach).any()):
+            hit, s = first_disc_entry(p, p1, goal, prm.arrival_radius_m)
+            newly = moving & hit
+            s3 = s[..., None]
+            p1 = torch.where(newly[..., None], p + s3 * (p1 - p), p1)
+            v1 = torch.where(newly[..., None], v + s3 * (v1 - v), v1)
+            self.arrival_time_s = torch.where(
+                newly, self.time_s[:, None] + (i + s.to(torch.float64)) * h, self.arrival_time_s
+            )
+            self.arrived = self.arrived | newly
+        m3 = moving[..., None]
+        self.position = torch.where(m3, p1, p)
+        self.velocity = torch.where(m3, v1, v)
+        self.wind_mps = w
+        return newly
+
+    def _masked_distances(
+        self, p: torch.Tensor, active: torch.Tensor, out: bool = False
+    ) -> torch.Tensor:
+        """``[e, n, m]`` pair distance with inf where m == n or m is inactive: one tensor for
+        r-, the nearest neighbour and contacts (rsqrt(inf) = 0), no masked (E, N, N) writes.
+        ``out``: computed in a preallocated buffer (fresh multi-MB temporaries are several
+        times slower on CPU at N = 64); valid until the next call with ``out``."""
+        x, y = p[..., 0], p[..., 1]
+        d_m = self._buf_d if out else torch.empty_like(self._buf_d)
+        tmp = self._buf_inv
+        torch.sub(x[:, :, None], x[:, None, :], out=d_m)
+        torch.sub(y[:, :, None], y[:, None, :], out=tmp)
+        d_m.square_().addcmul_(tmp, tmp).sqrt_()
+        inactive_inf = torch.zeros(active.shape, dtype=self.dtype, device=self.device)
+        inactive_inf.masked_fill_(~active, math.inf)
+        return d_m.add_(self._eye_inf).add_(inactive_inf[:, None, :])
+
+    def _reward(
+        self, d_m: torch.Tensor, active: torch.Tensor, rewarded: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(reward, r_plus, r_minus, d_goal)`` on the end-of-step state (module docstring)."""
+        rw, N = self.params.reward, self.n_uavs
+        d_goal = _norm2(self.position - self.destination)
         inv_unit = 1.0 / rw.distance_unit_m
         r_plus = torch.clamp(
             torch.rsqrt(torch.clamp(d_goal, min=rw.min_distance_m) * inv_unit), max=rw.goal_cap
         )
-        # [e, n, m] distance with inf where m == n or m is inactive: one tensor for r-, the
-        # nearest neighbour and contacts (rsqrt(inf) = 0), no masked (E, N, N) writes
-        # (computed in two preallocated buffers: fresh multi-MB temporaries are several times
-        # slower on CPU at N = 64)
-        inactive_inf = torch.zeros_like(d_goal).masked_fill_(~active, math.inf)
-        d_m, inv = self._buf_d, self._buf_inv
-        x, y = p[..., 0], p[..., 1]
-        torch.sub(x[:, :, None], x[:, None, :], out=d_m)
-        torch.sub(y[:, :, None], y[:, None, :], out=inv)
-        d_m.square_().addcmul_(inv, inv).sqrt_()
-        d_m.add_(self._eye_inf).add_(inactive_inf[:, None, :])
+        inv = self._buf_inv
         torch.clamp(d_m, min=rw.min_distance_m, out=inv)
         inv.mul_(inv_unit).rsqrt_()
         r_minus = inv.sum(-1) * -(rw.collision_weight / N)
+        if rw.collision_penalty > 0:
+            ramp = (1.0 - d_m / rw.safety_radius_m).clamp_(min=0.0).sum(-1)
+            r_minus = r_minus - rw.collision_penalty * ramp
         zero = torch.zeros_like(r_plus)
         r_plus = torch.where(rewarded, r_plus, zero)
         r_minus = torch.where(rewarded, r_minus, zero)
-        reward = r_plus + r_minus
+        return r_plus + r_minus, r_plus, r_minus, d_goal
 
-        nearest = d_m.amin(-1).masked_fill_(~active, math.inf)
-        at_risk = active & (nearest < prm.collision_radius_m)
+    def _sample_contacts(
+        self, d_m: torch.Tensor, env_on: torch.Tensor, active: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One metrics sample on masked distances ``d_m``: risk samples of the ``active`` UAVs
+        and contact onsets of the environments that integrated (``env_on``). Returns
+        ``(nearest, at_risk, onsets per environment)``."""
+        E = self.n_envs
+        r = self.params.collision_radius_m
+        nearest = d_m.amin(-1)
+        at_risk = active & (nearest < r)
         onset_count = torch.zeros(E, dtype=torch.int64, device=self.device)
         # contacts exist iff some UAV is at risk; skip the (E, N, N) pass when none is/was
         if self._any_contact or bool(at_risk.any()):
-            contact = (d_m < prm.collision_radius_m) & active[:, :, None] & self._upper
+            contact = (d_m < r) & active[:, :, None] & self._upper
             onsets = contact & ~self._contact
-            self._contact = torch.where(live[:, None, None], contact, self._contact)
+            self._contact = torch.where(env_on[:, None, None], contact, self._contact)
             self._any_contact = bool(self._contact.any())
             if bool(onsets.any()):
                 onset_count = torch.count_nonzero(onsets, dim=(-1, -2))
                 per_uav = torch.count_nonzero(onsets, dim=-1) + torch.count_nonzero(onsets, dim=-2)
                 self._metrics.add_events(onset_count, per_uav)
-        self._metrics.update(live, active, at_risk)
-
-        info = {
-            "time_s": self.time_s,
-            "done": self.done,
-            "arrived": arrived,
-            "just_arrived": just_arrived,
-            "truncated": timeout[:, None] & ~arrived,
-            "active": active,
-            "arrival_time_s": arrival_time,
-            "distance_to_goal_m": d_goal,
-            "nearest_m": nearest,
-            "at_risk": at_risk,
-            "r_plus": r_plus,
-            "r_minus": r_minus,
-            "collision_onsets": onset_count,
-            "wind_mps": w,
-            "n_substeps": n_sub,
-            "substep_s": h,
-        }
-        return self.observe(), reward, info
+        self._metrics.sample(active, at_risk)
+        return nearest, at_risk, onset_count
 
     def metrics(self) -> dict[str, Any]:
         """Per-environment metrics of the current episodes (tensors, copies).
@@ -738,8 +914,8 @@ class World:
         return summarize(self.metrics())
 
     # ------------------------------------------------------------------ checkpoints
-    _STATE_TENSORS = ("position", "velocity", "wind_mps", "arrived", "arrival_time_s", "time_s",
-                      "done", "_contact")
+    _STATE_TENSORS = ("position", "velocity", "wind_mps", "destination", "action", "arrived",
+                      "arrival_time_s", "time_s", "done", "_contact")
     _METRIC_TENSORS = ("rounds", "risk_samples", "risk_hits", "collision_events",
                        "collision_events_per_uav")
 

@@ -1,4 +1,4 @@
-"""Base-station helper: message functions (Vanilla, MHA_K, ISHA_K) and the helper node."""
+"""Base-station helper: message functions (none, Vanilla, MHA_K, ISHA_K) and the helper node."""
 
 from helper.attention import isha_scores, normalize
 from helper.messages import (
@@ -6,6 +6,7 @@ from helper.messages import (
     KINDS,
     MHA,
     HelperBank,
+    NoMessage,
     Vanilla,
     build_message_fn,
     message_dim,
@@ -17,6 +18,7 @@ __all__ = [
     "HelperBank",
     "isha_scores",
     "normalize",
+    "NoMessage",
     "Vanilla",
     "MHA",
     "ISHA",

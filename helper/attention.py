@@ -13,12 +13,31 @@ import math
 import torch
 import torch.nn.functional as F
 
-__all__ = ["normalize", "isha_scores", "check_beta"]
+__all__ = ["normalize", "isha_scores", "check_beta", "masked_softmax", "key_mask"]
 
 
 def normalize(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
     """Layer normalization over the last dimension, without learned scale or shift."""
     return F.layer_norm(x, x.shape[-1:], weight=None, bias=None, eps=eps)
+
+
+def masked_softmax(logits: torch.Tensor, dim: int) -> torch.Tensor:
+    """Softmax over ``dim`` where ``-inf`` entries get weight 0 and a row with no finite entry
+    (every key masked: no other agent flying) gives all zeros instead of NaN, with finite
+    gradients everywhere."""
+    ok = (logits > float("-inf")).any(dim=dim, keepdim=True)
+    safe = torch.where(ok, logits, torch.zeros((), dtype=logits.dtype, device=logits.device))
+    return torch.softmax(safe, dim=dim) * ok
+
+
+def key_mask(n_agents: int, flying: torch.Tensor | None, device: torch.device) -> torch.Tensor:
+    """``(*B, N, N)`` bool, True where key ``m`` must not be attended by query ``n``: itself,
+    and every agent that is not flying (``flying`` ``(*B, N)``; None: all fly). Landed UAVs are
+    silent (DESIGN.md, timing model): they send no uplink, so the helper has no key of theirs."""
+    eye = torch.eye(n_agents, dtype=torch.bool, device=device)
+    if flying is None:
+        return eye
+    return eye | ~flying.to(torch.bool).unsqueeze(-2)
 
 
 def check_beta(beta: float) -> float:
@@ -46,7 +65,9 @@ def _check_n_iter(n_iter: int, n_agents: int) -> int:
     return n_iter
 
 
-def isha_scores(rho: torch.Tensor, n_iter: int, beta: float) -> torch.Tensor:
+def isha_scores(
+    rho: torch.Tensor, n_iter: int, beta: float, flying: torch.Tensor | None = None
+) -> torch.Tensor:
     """Iterative single-head attention scores (Algorithm 1 of the paper).
 
     Args:
@@ -54,6 +75,8 @@ def isha_scores(rho: torch.Tensor, n_iter: int, beta: float) -> torch.Tensor:
             queries of agent ``n`` against the keys of every agent ``m``.
         n_iter: number of iterations ``N_I`` (1 <= n_iter <= N - 1).
         beta: softmax temperature (> 0); the logits are ``rho / beta``.
+        flying: optional ``(*B, N)`` bool; agents not flying are eliminated from the start
+            (a set with nothing left to attend is all zeros).
 
     Returns:
         Attention scores of shape ``(*B, N, n_iter, N)``: ``out[..., n, c, :]`` is the score set
@@ -69,12 +92,12 @@ def isha_scores(rho: torch.Tensor, n_iter: int, beta: float) -> torch.Tensor:
     _check_n_iter(n_iter, n_agents)
     beta = check_beta(beta)
 
-    eye = torch.eye(n_agents, dtype=torch.bool, device=rho.device)
-    # Masked logits: self is eliminated before the first iteration.
-    logits = (rho / beta).masked_fill(eye, float("-inf"))
+    # Masked logits: self (and every agent not flying) is eliminated before the first iteration.
+    logits = (rho / beta).masked_fill(key_mask(n_agents, flying, rho.device), float("-inf"))
     sets = []
     for c in range(n_iter):
-        sets.append(torch.softmax(logits, dim=-1))
+        sets.append(torch.softmax(logits, dim=-1) if flying is None
+                    else masked_softmax(logits, dim=-1))
         if c + 1 < n_iter:
             # argmax of alpha_c == argmax of its (masked) logits; softmax is monotone, and
             # taking it on the logits avoids ties created by rounding in exp.

@@ -32,6 +32,10 @@ re-sampled actions in the policy loss, where only the actor may learn).
 
     msg = StackedMessages(bank)
     m = msg(("policy", "v"), x, (False, False))   # x (2*N, B, D) -> m (2*N, B, message_dim)
+
+``flying`` (agent-major ``(N, B)`` bool, the same for every slot) marks the agents still flying
+in each sample: a landed UAV is silent, so its embedding enters nobody's message (Vanilla:
+zeros in its slot; attention: weight 0, as ``helper.messages`` does it).
 """
 
 from __future__ import annotations
@@ -41,7 +45,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from helper.messages import ISHA, MHA, HelperBank, Vanilla
+from helper.attention import masked_softmax
+from helper.messages import ISHA, MHA, HelperBank, NoMessage, Vanilla
 
 __all__ = ["StackedMessages"]
 
@@ -154,7 +159,9 @@ class StackedMessages:
         self.message_dim = bank.message_dim
         self.n_agents = bank.n_agents
         self.embed_dim = bank.embed_dim
-        if isinstance(first, Vanilla):
+        if isinstance(first, NoMessage):
+            self._kind = "none"
+        elif isinstance(first, Vanilla):
             self._kind = "vanilla"
             n = self.n_agents
             j = torch.arange(n - 1)
@@ -168,7 +175,11 @@ class StackedMessages:
         self._masks: dict[tuple[int, torch.device], Tensor] = {}
 
     def __call__(
-        self, kinds: Sequence[str], x: Tensor, frozen: Sequence[bool] | None = None
+        self,
+        kinds: Sequence[str],
+        x: Tensor,
+        frozen: Sequence[bool] | None = None,
+        flying: Tensor | None = None,
     ) -> Tensor:
         kinds = tuple(kinds)
         frozen = tuple(frozen) if frozen is not None else (False,) * len(kinds)
@@ -179,11 +190,24 @@ class StackedMessages:
                 f"got x {tuple(x.shape)} and {len(frozen)} flags"
             )
         mods = [self.bank[k] for k in kinds]
+        if self._kind == "none":
+            return x.new_zeros(x.shape[0], x.shape[1], 0)
         if self._kind == "vanilla":
+            if flying is not None:
+                x = (x.view(s, n, -1, d) * flying.to(x.dtype)[None, :, :, None]).view(x.shape)
             return self._vanilla(x, s)
         if self._kind == "mha":
-            return self._mha(mods, x, frozen)
-        return self._isha(mods, x, frozen)
+            return self._mha(mods, x, frozen, flying)
+        return self._isha(mods, x, frozen, flying)
+
+    def _key_mask(self, n: int, flying: Tensor | None, device: torch.device) -> Tensor:
+        """``(N, N, B)`` or ``(N, N, 1)``: True where key j is hidden from query i."""
+        eye = self._self_mask(n, device)
+        return eye if flying is None else eye | ~flying.to(torch.bool).unsqueeze(0)
+
+    @staticmethod
+    def _softmax(logits: Tensor, flying: Tensor | None) -> Tensor:
+        return torch.softmax(logits, dim=-2) if flying is None else masked_softmax(logits, -2)
 
     def _self_mask(self, n: int, device: torch.device) -> Tensor:
         key = (n, device)
@@ -200,7 +224,9 @@ class StackedMessages:
         return m.permute(0, 1, 3, 2, 4).reshape(s * n, b, (n - 1) * d)
 
     # ------------------------------------------------------------------ MHA
-    def _mha(self, mods: list[MHA], x: Tensor, frozen: Sequence[bool]) -> Tensor:
+    def _mha(
+        self, mods: list[MHA], x: Tensor, frozen: Sequence[bool], flying: Tensor | None
+    ) -> Tensor:
         first = mods[0]
         s, n, d, h = len(mods), self.n_agents, first.embed_dim, first.n_heads
         b = x.shape[1]
@@ -210,8 +236,8 @@ class StackedMessages:
         y = y.view(s, 3, h, d, n, b)
         q, k, v = y.unbind(1)  # each (S, H, D, N, B)
         rho = _relevance(q, k, n)  # (S, H, N, N, B)
-        logits = (rho / first.beta).masked_fill(self._self_mask(n, x.device), float("-inf"))
-        alpha = torch.softmax(logits, dim=-2)
+        logits = (rho / first.beta).masked_fill(self._key_mask(n, flying, x.device), float("-inf"))
+        alpha = self._softmax(logits, flying)
         yh = _weighted_sum(alpha, v, n)  # (S, H, D, N, B)
         w_out = _stack([m.w_out for m in mods], frozen)  # (S, D or H*D, D)
         if first.combine == "mean":
@@ -222,7 +248,9 @@ class StackedMessages:
         return out.view(s, d, n, b).permute(0, 2, 3, 1).reshape(s * n, b, d)
 
     # ------------------------------------------------------------------ ISHA
-    def _isha(self, mods: list[ISHA], x: Tensor, frozen: Sequence[bool]) -> Tensor:
+    def _isha(
+        self, mods: list[ISHA], x: Tensor, frozen: Sequence[bool], flying: Tensor | None
+    ) -> Tensor:
         first = mods[0]
         s, n, d = len(mods), self.n_agents, first.embed_dim
         k_it, sub = first.n_iter, first.sub_dim
@@ -233,14 +261,14 @@ class StackedMessages:
         q, k, v = y.unbind(1)  # each (S, D, N, B)
         rho = _relevance(q, k, n)  # (S, N, N, B)
         # Algorithm 1 along the key axis (-2): self eliminated first, then each argmax
-        logits = (rho / first.beta).masked_fill(self._self_mask(n, x.device), float("-inf"))
+        logits = (rho / first.beta).masked_fill(self._key_mask(n, flying, x.device), float("-inf"))
         # the output maps applied to the values first: u[s, c*sub + j, m*B + b]
         w_out = _stack([m.w_out for m in mods], frozen)  # (S, K, D, sub)
         u = torch.bmm(w_out.permute(0, 1, 3, 2).reshape(s, k_it * sub, d), v.reshape(s, d, -1))
         u = u.view(s, k_it, sub, n, b)
         outs = []
         for c in range(k_it):
-            alpha = torch.softmax(logits, dim=-2)  # (S, N, N, B)
+            alpha = self._softmax(logits, flying)  # (S, N, N, B)
             outs.append(_weighted_sum(alpha, u[:, c], n))  # (S, sub, N, B)
             if c + 1 < k_it:
                 # max(dim).indices: the first maximum, as argmax (and as helper.attention), but

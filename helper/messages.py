@@ -1,7 +1,10 @@
 """The helper's message functions: Vanilla, MHA_K and ISHA_K (DESIGN.md, "Models").
 
-Every message function is a ``torch.nn.Module`` whose ``forward(x)`` takes the agents'
-embeddings ``x`` of shape ``(*B, N, embed_dim)`` and returns ``(m, scores)``:
+Every message function is a ``torch.nn.Module`` whose ``forward(x, flying=None)`` takes the
+agents' embeddings ``x`` of shape ``(*B, N, embed_dim)`` and returns ``(m, scores)``.
+``flying`` ``(*B, N)`` bool marks the agents that are still flying: landed UAVs are silent
+(DESIGN.md, timing model), so their embeddings never enter anybody's message (Vanilla sends
+zeros in their slots; attention gives them weight 0). Without it every agent counts.
 
 * ``m``: the downlink messages, shape ``(*B, N, message_dim)``; row ``n`` goes to agent ``n``.
 * ``scores``: attention weights of shape ``(*B, N, H, N)`` (H = heads for MHA, iterations for
@@ -21,12 +24,13 @@ import re
 import torch
 from torch import nn
 
-from helper.attention import check_beta, isha_scores, normalize
+from helper.attention import check_beta, isha_scores, key_mask, masked_softmax, normalize
 
 __all__ = [
     "EMBED_DIM",
     "SUB_DIM",
     "KINDS",
+    "NoMessage",
     "Vanilla",
     "MHA",
     "ISHA",
@@ -41,7 +45,8 @@ KINDS = ("policy", "q1", "q2", "v")  # one message module per SAC network kind
 
 _ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu}
 _NAME_RE = re.compile(r"(mha|isha)([1-9][0-9]*)")
-_ACCEPTED = "'vanilla', 'mhaK' or 'ishaK' with K a positive integer (e.g. 'mha3', 'isha1')"
+_ACCEPTED = ("'none', 'vanilla', 'mhaK' or 'ishaK' with K a positive integer "
+             "(e.g. 'mha3', 'isha1')")
 
 
 def _check_positive_int(value, what: str) -> int:
@@ -68,6 +73,26 @@ def _self_mask(n_agents: int, device: torch.device) -> torch.Tensor:
     return torch.eye(n_agents, dtype=torch.bool, device=device)
 
 
+class NoMessage(nn.Module):
+    """The no-communication baseline ``none``: no helper, no radio, ``message_dim = 0``.
+
+    Every comparison of methods needs it: a result about messages only means something where
+    flying without them is measurably worse."""
+
+    def __init__(self, n_agents: int, embed_dim: int = EMBED_DIM):
+        super().__init__()
+        self.n_agents = _check_positive_int(n_agents, "n_agents")
+        self.embed_dim = _check_positive_int(embed_dim, "embed_dim")
+        self.message_dim = 0
+        self.name = "none"
+
+    def forward(self, x: torch.Tensor, flying: torch.Tensor | None = None) -> tuple[
+        torch.Tensor, None
+    ]:
+        _check_input(x, self.embed_dim, min_agents=1)
+        return x.new_zeros(*x.shape[:-1], 0), None
+
+
 class Vanilla(nn.Module):
     """m^n = the N - 1 other embeddings, concatenated in ascending agent index (self removed).
 
@@ -88,10 +113,14 @@ class Vanilla(nn.Module):
         others = j.unsqueeze(0) + (j.unsqueeze(0) >= torch.arange(n_agents).unsqueeze(1))
         self.register_buffer("others", others, persistent=False)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, None]:
+    def forward(self, x: torch.Tensor, flying: torch.Tensor | None = None) -> tuple[
+        torch.Tensor, None
+    ]:
         _check_input(x, self.embed_dim)
         if x.shape[-2] != self.n_agents:
             raise ValueError(f"Vanilla was built for N={self.n_agents} agents, got N={x.shape[-2]}")
+        if flying is not None:  # a landed UAV's slot carries zeros
+            x = x * flying.to(x.dtype).unsqueeze(-1)
         # index_select on the flattened (N, N - 1) index is several times faster than
         # advanced indexing x[..., others, :] for large N.
         m = torch.index_select(x, -2, self.others.flatten())  # (*B, N * (N - 1), D)
@@ -140,15 +169,21 @@ class MHA(nn.Module):
         _uniform_(self.w_qkv, self.embed_dim)
         _uniform_(self.w_out, self.w_out.shape[0])
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, flying: torch.Tensor | None = None) -> tuple[
+        torch.Tensor, torch.Tensor
+    ]:
         _check_input(x, self.embed_dim)
         n, d, h = x.shape[-2], self.embed_dim, self.n_heads
         qkv = normalize((x @ self.w_qkv.view(d, -1)).unflatten(-1, (3, h, d)))
         qkv = qkv.movedim(-4, -2)  # (*B, 3, H, N, D)
         q, k, v = qkv.unbind(-4)  # each (*B, H, N, D)
         rho = q @ k.transpose(-1, -2)  # (*B, H, N, N)
-        logits = (rho / self.beta).masked_fill(_self_mask(n, x.device), float("-inf"))
-        alpha = torch.softmax(logits, dim=-1)
+        if flying is None:
+            logits = (rho / self.beta).masked_fill(_self_mask(n, x.device), float("-inf"))
+            alpha = torch.softmax(logits, dim=-1)
+        else:
+            mask = key_mask(n, flying, x.device).unsqueeze(-3)  # (*B, 1, N, N)
+            alpha = masked_softmax((rho / self.beta).masked_fill(mask, float("-inf")), dim=-1)
         y = alpha @ v  # (*B, H, N, D)
         if self.combine == "mean":
             m = y.mean(dim=-3) @ self.w_out
@@ -203,13 +238,15 @@ class ISHA(nn.Module):
         _uniform_(self.w_qkv, self.embed_dim)
         _uniform_(self.w_out, self.embed_dim)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, flying: torch.Tensor | None = None) -> tuple[
+        torch.Tensor, torch.Tensor
+    ]:
         _check_input(x, self.embed_dim)
         d = self.embed_dim
         qkv = normalize((x @ self.w_qkv.view(d, -1)).unflatten(-1, (3, d)))
         q, k, v = qkv.unbind(-2)  # each (*B, N, D)
         rho = q @ k.transpose(-1, -2)  # (*B, N, N)
-        alpha = isha_scores(rho, self.n_iter, self.beta)  # (*B, N, K, N)
+        alpha = isha_scores(rho, self.n_iter, self.beta, flying)  # (*B, N, K, N)
         n, k_it = x.shape[-2], self.n_iter
         # y_c^n = sum_m alpha_c^{n,m} v^m as one (N*K, N) @ (N, D) product per batch element
         # (broadcasting v over N instead would copy it N times).
@@ -226,16 +263,17 @@ class ISHA(nn.Module):
         )
 
 
-_OPTIONS = {"vanilla": (), "mha": ("combine", "beta"), "isha": ("sub_dim", "beta", "activation")}
+_OPTIONS = {"none": (), "vanilla": (), "mha": ("combine", "beta"), "isha": ("sub_dim", "beta", "activation")}
 
 
 def _parse(name: str) -> tuple[str, int]:
-    """'vanilla' -> ('vanilla', 0); 'MHA3' -> ('mha', 3); 'isha1' -> ('isha', 1)."""
+    """'none' -> ('none', 0); 'vanilla' -> ('vanilla', 0); 'MHA3' -> ('mha', 3);
+    'isha1' -> ('isha', 1)."""
     if not isinstance(name, str):
         raise ValueError(f"message function name must be a str ({_ACCEPTED}), got {name!r}")
     key = name.strip().lower()
-    if key == "vanilla":
-        return "vanilla", 0
+    if key in ("vanilla", "none"):
+        return key, 0
     match = _NAME_RE.fullmatch(key)
     if match is None:
         raise ValueError(f"unknown message function {name!r}: expected {_ACCEPTED}")
@@ -251,6 +289,8 @@ def _check_options(kind: str, name: str, options: dict) -> None:
 
 def _check_agents(kind: str, k: int, n_agents: int, name: str) -> None:
     _check_positive_int(n_agents, "n_agents")
+    if kind == "none":
+        return
     if n_agents < 2:
         raise ValueError(f"{name!r} needs at least 2 agents, got n_agents={n_agents}")
     if kind == "isha" and k > n_agents - 1:
@@ -261,7 +301,8 @@ def _check_agents(kind: str, k: int, n_agents: int, name: str) -> None:
 
 
 def build_message_fn(name: str, n_agents: int, embed_dim: int = EMBED_DIM, **options) -> nn.Module:
-    """Build one message module from its name ("vanilla", "mhaK", "ishaK"; case-insensitive).
+    """Build one message module from its name ("none", "vanilla", "mhaK", "ishaK";
+    case-insensitive).
 
     ``options`` go to the constructor: ``combine``/``beta`` for MHA, ``sub_dim``/``beta``/
     ``activation`` for ISHA, none for Vanilla.
@@ -269,6 +310,8 @@ def build_message_fn(name: str, n_agents: int, embed_dim: int = EMBED_DIM, **opt
     kind, k = _parse(name)
     _check_options(kind, name, options)
     _check_agents(kind, k, n_agents, name)
+    if kind == "none":
+        return NoMessage(n_agents, embed_dim)
     if kind == "vanilla":
         return Vanilla(n_agents, embed_dim)
     if kind == "mha":
@@ -286,6 +329,8 @@ def message_dim(name: str, n_agents: int, embed_dim: int = EMBED_DIM, **options)
     _check_options(kind, name, options)
     _check_agents(kind, k, n_agents, name)
     _check_positive_int(embed_dim, "embed_dim")
+    if kind == "none":
+        return 0
     if kind == "vanilla":
         return (n_agents - 1) * embed_dim
     if kind == "mha":
@@ -318,8 +363,10 @@ class HelperBank(nn.Module):
             raise KeyError(f"unknown network kind {kind!r}; expected one of {KINDS}")
         return self.fns[kind]
 
-    def forward(self, kind: str, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        return self[kind](x)
+    def forward(
+        self, kind: str, x: torch.Tensor, flying: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        return self[kind](x, flying)
 
     def param_count(self) -> int:
         return sum(p.numel() for p in self.parameters())

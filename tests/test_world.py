@@ -271,13 +271,14 @@ def test_horizon_truncation_and_time_never_exceeds_horizon():
 
 # ------------------------------------------------------------------------------ metrics
 def test_collision_risk_and_event_counting_hand_built():
-    """UAV 1 at (525, 500) flies at -10 m/s past UAV 0 at (500, 500); UAV 2 far away.
+    """UAV 1 at (525.5, 500) flies at -10 m/s past UAV 0 at (500, 500); UAV 2 far away.
 
-    Round ends (dt = 1 s): distance 0-1 = 15, 5, 5, 15, 25  -> contact in rounds 2 and 3.
-    Samples: 3 UAVs x 5 rounds = 15; at risk: UAVs 0 and 1 in rounds 2 and 3 = 4 -> 4/15.
-    Events: one onset (round 2) for the pair (0, 1).
+    Metrics are sampled on the 0.1 s sub-steps: distance 0-1 = 25.5 - 10 t < 10 for
+    1.55 < t < 3.55, i.e. at the sub-step ends t = 1.6 ... 3.5 (20 samples each for UAVs 0, 1).
+    Samples: 3 UAVs x 50 sub-steps = 150; at risk 40 -> 40/150. Events: one onset (at 1.6 s,
+    in round 2) for the pair (0, 1).
     """
-    pos = torch.tensor([[[500.0, 500.0], [525.0, 500.0], [900.0, 100.0]]])
+    pos = torch.tensor([[[500.0, 500.0], [525.5, 500.0], [900.0, 100.0]]])
     vel = torch.tensor([[[0.0, 0.0], [-10.0, 0.0], [0.0, 0.0]]])
     w = make(n=3)
     w.reset(positions=pos, velocities=vel)
@@ -287,18 +288,19 @@ def test_collision_risk_and_event_counting_hand_built():
         onsets.append(int(info["collision_onsets"][0]))
     assert onsets == [0, 1, 0, 0, 0]
     m = w.metrics()
-    assert int(m["risk_samples"].sum()) == 15 and int(m["risk_hits"].sum()) == 4
-    assert m["risk_hits"].tolist() == [[2, 2, 0]]
-    assert float(m["collision_risk"][0]) == pytest.approx(4 / 15)
+    assert int(m["risk_samples"].sum()) == 150 and int(m["risk_hits"].sum()) == 40
+    assert m["risk_hits"].tolist() == [[20, 20, 0]]
+    assert float(m["collision_risk"][0]) == pytest.approx(40 / 150)
     assert int(m["collision_events"][0]) == 1
     assert m["collision_events_per_uav"].tolist() == [[1, 1, 0]]
     # fly back: a second onset of the same pair counts again
     w.velocity[0, 1] = torch.tensor([10.0, 0.0])
     for _ in range(3):
-        w.step(zeros_action(w), 1.0)  # distances 15, 5, 5 -> onset at the 2nd
+        w.step(zeros_action(w), 1.0)  # round ends 14.5, 4.5, 5.5 -> onset in the 2nd
     assert int(w.metrics()["collision_events"][0]) == 2
     s = summarize(w.metrics())
-    assert s["collision_events"] == 2 and s["collision_risk"] == pytest.approx(8 / 24)
+    # back: 24.5 - 10 t < 10 at t = 1.5 ... 3.0 of these 3 s (16 samples each): 72 / 240
+    assert s["collision_events"] == 2 and s["collision_risk"] == pytest.approx(72 / 240)
     assert s["arrived_fraction"] == 0.0 and s["travel_time_mean_s"] == pytest.approx(200.0)
 
 

@@ -1,0 +1,115 @@
+# A benchmark where coordination needs the helper's messages (ours, beyond the paper).
+# Eight UAVs start on a circle and each flies to the antipodal point of its start, so every
+# route passes near the centre, at times that differ by the start jitter. A UAV observes only
+# its own state (offset to its own destination, velocity, position): nothing it senses says
+# where the others are or when they reach the centre. That knowledge can only come in the
+# downlink. The BS sits 707 m from the centre, so that the conflict zone's downlink crosses
+# the 0.5 s cap inside the power sweep for every method. Each value is marked:
+#   [paper]  as in the paper's simulation   [ours]  our choice and why   [TR] 3GPP default
+# `cosim validate scenarios/crossing.yaml` checks it.
+name: crossing
+description: 8 UAVs cross through the centre of a 250 m circle; BS 707 m away; DL power sweep
+method: isha3            # [paper] the proposed method; the sweep below runs all five
+seed: 0
+
+world:
+  num_uavs: 8            # [ours] eight routes through one point: the centre is a real conflict
+                         # (straight, at full speed, 8 UAVs pass a 20 m contact zone within
+                         # +-1 s of each other)
+  area_m: [1000, 1000]   # [paper] 1000 m x 1000 m
+  altitude_m: 50         # [paper] h = 50 m
+  destination_m: [0, 0]  # unused: the crossing start gives each UAV its own destination
+  start:
+    mode: crossing
+    crossing_center_m: [500, 500]  # [ours] the centre of the area: 707 m from the BS
+    crossing_radius_m: 250         # [ours] 500 m trips (10 s at full speed): short episodes
+                                   # keep training within ~45 min on 2 cores
+    crossing_radius_jitter_m: 50   # [ours] +-50 m: arrival times at the centre differ by up to
+                                   # +-1 s at 50 m/s, so the order in which UAVs reach the
+                                   # centre cannot be known from one's own state
+    crossing_angle_jitter: 0.8     # [ours] each UAV anywhere in the central 80 % of its 45 deg
+                                   # slot (slots taken in a random order): the directions the
+                                   # others come from are not known either
+    min_separation_m: 20           # [ours] no UAV starts inside another's collision radius
+  max_speed_mps: 50      # [ours] as the paper scenario (racing-class multirotor)
+  max_accel_mps2: 25     # [ours] as the paper scenario: 2.5 g, full speed in 2 s
+  wind:
+    model: gaussian      # [paper] random wind perturbation
+    std_mps: 1.0         # [ours] as the paper scenario
+    tau_s: 5.0
+  arrival_radius_m: 20   # [ours] as the paper scenario
+  collision_radius_m: 10 # [ours] as the paper scenario
+  horizon_s: 25          # [ours] the longest straight trip (600 m) takes 12 s plus 2 s to reach
+                         # full speed: room for detours, and failing episodes end soon
+  substep_s: 0.1         # [ours] integration step; contacts are sampled on it
+  observe_position: true # [ours] with own destinations, the offset to one's destination no
+                         # longer says where a UAV is; the others' embeddings must carry it
+  reward:
+    goal_cap: 1.0        # [paper] r_g = 1
+    distance_unit_m: 20  # [ours] as the paper scenario (r+ = r_g on the arrival circle)
+    collision_weight: 1.0  # [paper] the paper's r- (weight 1/N)
+    min_distance_m: 1.0    # [ours] guard of the ^-0.5 singularity
+    collision_penalty: 10.0  # [ours] per round and neighbour, ramped from 0 at 30 m to 10 at
+                             # contact (6.7 at the 10 m collision radius). The paper's r- is
+                             # ~0.2 per round at 10 m: far less than the time lost to a detour,
+                             # so SAC would fly straight through. A pass through the centre in
+                             # contact costs ~30, a 1 s detour ~10 of the arrival's value 100
+    safety_radius_m: 30.0    # [ours] 3 collision radii: the cost starts before the contact
+
+radio:
+  bandwidth_hz: 5.0e+6   # [paper] B = 5 MHz per UAV-helper pair
+  noise_dbm_per_hz: -100 # [paper] P_N = -100 dBm/Hz (74 dB above thermal noise)
+  carrier_ghz: 2.0       # [paper] 2 GHz
+  bs_position_m: [1000, 1000]  # [paper] the BS at the corner: the centre is 707 m away, the
+                               # circle 457-957 m. At 707 m (LoS) a DL fits the 0.5 s cap from
+                               # about 27.6 dBm (ISHA_1), 32.4 dBm (MHA_3, ISHA_3), 37.2 dBm
+                               # (Vanilla), so the sweep below crosses each method's threshold
+  bs_height_m: 10        # [TR] UMi BS antenna height
+  los_model: los         # [ours] always LoS, as the paper scenario (NLoS at 700 m carries nothing)
+  shadowing: false       # [ours] deterministic links, comparable cell to cell
+  uplink:
+    power_dbm: 40        # [ours] as the paper scenario: the UL is never the bottleneck (2016
+                         # bits take 0.18 s at 1000 m)
+    max_delay_s: 0.5     # [ours] as the paper scenario
+  downlink:
+    power_dbm: 32        # [ours] swept below
+    max_delay_s: 0.5     # [ours] as the paper scenario
+  timed_bits: payload    # [paper] payload bits only
+
+control:
+  min_interval_s: 0.1    # [paper] the 0.1 s control interval of training is the floor
+  training_interval_s: 0.1  # [paper] training: perfect channel, fixed 0.1 s interval
+
+message:
+  dtype: float32         # [paper] 32-bit floats
+  ablation: perfect      # the messages themselves; zero / frozen / shuffled measure their value
+
+training:                # as the paper scenario unless said
+  episodes: 20000        # [ours] an upper bound: trainings of the shipped policies were cut by
+                         # --time-budget (cosim/policies/crossing/README.md says how long each ran)
+  n_envs: 64             # [ours] as the paper scenario
+  batch_size: 128        # [ours] 128 joint transitions = 1024 agent samples for the shared
+                         # networks: twice the updates per second of 256
+  buffer_size: 400000    # [ours] as the paper scenario
+  gamma: 0.99            # [ours] as the paper scenario
+  tau: 0.05              # [ours] as the paper scenario
+  lr: 1.0e-3             # [ours] as the paper scenario
+  entropy: auto
+  entropy_init: 0.1
+  entropy_lr: 3.0e-4
+  updates_per_step: 1
+  warmup_steps: 20000
+  checkpoint_every: 64
+  share_parameters: true # [ours] the UAVs are exchangeable here (random slots, no index in the
+                         # observation): one set of networks learns from 8x the samples, and
+                         # its products run as one large matmul instead of 8 small ones
+  threads: 1             # [ours] two trainings at a time on two cores
+  validation_episodes: 50
+
+evaluation:
+  episodes: 10
+
+sweep:                   # value of communication under the radio: every method vs DL power
+  method: [none, vanilla, mha3, isha3, isha1]
+  radio.downlink.power_dbm: [20, 24, 28, 32, 36, 40]
+  seed: [0, 1, 2]
