@@ -10,6 +10,10 @@ counts from the sizes of what crosses the link in one control round:
 * ``agent_bits_per_round``: all uplink payload bits of one round, ``N * 63 * 32`` (actor path);
 * ``helper_bits_per_round``: all downlink payload bits of one round, ``N * |m| * 32``.
 
+``none`` (the no-communication baseline, ``|m| = 0``) has no helper and no radio: its agents'
+heads take no message, nothing is sent either way (UL and DL bits 0), and the paper has no
+such row (its paper column reads "—").
+
 The paper's values are for N = 4; they are reported (with relative differences) only there.
 """
 
@@ -38,7 +42,8 @@ _LABELS = {
     "agent_bits_per_round": "UL bits",
     "helper_bits_per_round": "DL bits",
 }
-_DISPLAY = {"vanilla": "Vanilla"}
+_DISPLAY = {"vanilla": "Vanilla", "none": "none"}
+NO_PAPER = "\u2014"  # the paper column of a method the paper does not report
 
 PAPER_TABLE1: dict[str, dict[str, float]] = {
     "vanilla": {
@@ -120,7 +125,8 @@ def table1(
         row: dict[str, Any] = {
             "agent_params": int(agent_params),
             "helper_params": int(helper_params),
-            "agent_bits_per_round": int(num_uavs * EMBED_DIM * FLOAT_BITS),
+            # no helper (|m| = 0: the none method) means no radio: no uplink either
+            "agent_bits_per_round": int(num_uavs * EMBED_DIM * FLOAT_BITS) if msg_dim else 0,
             "helper_bits_per_round": int(num_uavs * msg_dim * FLOAT_BITS),
             "message_dim": int(msg_dim),
         }
@@ -160,7 +166,8 @@ def render(rows: dict[str, dict[str, Any]], num_uavs: int) -> Any:
     table = Table(
         title=f"Table 1: model size and communication cost per round (N = {num_uavs} UAVs)",
         caption="params: per agent (4 SAC nets) / helper (4 message modules); "
-        "bits: float32 payload of all UAVs in one round",
+        "bits: float32 payload of all UAVs in one round"
+        + ("; none: no helper, no radio (not in the paper)" if "none" in rows else ""),
     )
     table.add_column("method")
     table.add_column("|m|", justify="right")
@@ -179,8 +186,8 @@ def render(rows: dict[str, dict[str, Any]], num_uavs: int) -> Any:
                 _LABELS[q],
                 f"{row[q]:,}",
                 _fmt_sci(row[q]),
-                _fmt_sci(paper[q]) if paper else "-",
-                _fmt_rel(rel[q]) if rel else "-",
+                _fmt_sci(paper[q]) if paper else NO_PAPER,
+                _fmt_rel(rel[q]) if rel else NO_PAPER,
                 end_section=i == len(QUANTITIES) - 1,
             )
     return table

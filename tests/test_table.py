@@ -144,3 +144,35 @@ def test_run_text_output(capsys):
 def test_run_bad_method_raises(capsys):
     with pytest.raises(ValueError, match="bogus"):
         run(_args(methods=["bogus"]))
+
+
+def test_none_row_from_instantiated_model():
+    rows = table1(("none", "vanilla", "mha3", "isha3", "isha1"))
+    assert list(rows) == ["none", "vanilla", "mha3", "isha3", "isha1"]
+    row = rows["none"]
+    assert row["message_dim"] == 0 == helper.message_dim("none", 4)
+    # heads that take no message: real CPU modules, not a hard-coded number
+    agents = SACAgents(4, 0)
+    assert row["agent_params"] == agents.param_count_per_agent()["total"]
+    assert row["agent_params"] < rows["isha1"]["agent_params"]
+    bank = helper.HelperBank("none", 4)
+    assert row["helper_params"] == 0 == sum(p.numel() for p in bank.parameters())
+    # no helper, no radio: nothing is sent in either direction
+    assert row["agent_bits_per_round"] == 0 and row["helper_bits_per_round"] == 0
+    assert "paper" not in row and "rel_diff" not in row
+    for q in QUANTITIES:
+        assert type(row[q]) is int
+
+
+def test_run_none_in_json_and_text(capsys):
+    assert run(_args(json=True, methods=["none", "vanilla", "mha3", "isha3", "isha1"])) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out)[0] == "none"
+    assert out["none"]["agent_bits_per_round"] == 0 == out["none"]["helper_bits_per_round"]
+    assert out["none"]["helper_params"] == 0 and "paper" not in out["none"]
+    assert out["vanilla"]["paper"] == PAPER_TABLE1["vanilla"]
+    assert run(_args(methods=["none", "isha1"])) == 0
+    text = capsys.readouterr().out
+    none_lines = [ln for ln in text.splitlines() if "agent params" in ln][0]
+    assert "none" in none_lines and "\u2014" in none_lines  # the paper has no such row
+    assert f"{SACAgents(4, 0).param_count_per_agent()['total']:,}" in none_lines
