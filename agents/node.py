@@ -10,6 +10,13 @@ Per control round k the node
 4. acts, u^n = pi(x^n, m^n), as soon as the downlink of round k arrives, or when it is told
    that it will not (a ``DL_END`` frame: then with the m^n it holds), and publishes u^n.
 
+With a message of size 0 (the ``none`` method: no helper, no radio) steps 2-3 do not exist:
+the node acts on its own state as soon as it has its observation. ``ablation`` (the scenario's
+``message.ablation``) replaces what the head reads, after decoding and before the head:
+``perfect`` (m^n itself), ``zero``, ``frozen`` (the first m^n of the episode, held). The
+``shuffled`` ablation needs every UAV's message of the round, which only the emulator sees: it
+is applied there (the node reads what arrives, as with ``perfect``).
+
 The node knows neither zenoh nor the wire format's module: the caller injects a ``codec``
 (an object with ``encode``, ``decode``, ``peek_header``, ``Kind``, ``HELPER`` and
 ``EMULATOR``, i.e. the module ``cosim.wire``) and a ``publish(channel, payload, uav)``
@@ -32,9 +39,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.spaces import OBS_DIM
 
-__all__ = ["ActorWeights", "AgentNode", "drop_reason"]
+__all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "drop_reason"]
+
+ABLATIONS = ("perfect", "zero", "frozen", "shuffled")
 
 Publish = Callable[[str, bytes, "int | None"], None]
 
@@ -145,7 +153,11 @@ class AgentNode:
         dtype: str = "float32",
         deterministic: bool = True,
         seed: int | None = None,
+        ablation: str = "perfect",
     ):
+        if ablation not in ABLATIONS:
+            raise ValueError(f"ablation must be one of {ABLATIONS}, got {ablation!r}")
+        self.ablation = ablation
         self.uav = int(uav)
         self.name = f"uav{self.uav}"
         self.actor = actor
@@ -159,7 +171,8 @@ class AgentNode:
         self.deterministic = bool(deterministic)
         self.rng = np.random.default_rng(seed)
         self.kind = k = codec.Kind
-        self._control_shapes = {k.OBSERVATION: (OBS_DIM,), k.DL_END: (0,), k.RESET: (0,),
+        # the policy's own observation size (4, or 6 with world.observe_position)
+        self._control_shapes = {k.OBSERVATION: (actor.obs_dim,), k.DL_END: (0,), k.RESET: (0,),
                                 k.SHUTDOWN: (0,)}
         self.stopped = False
         self.drops: dict[str, int] = {}
@@ -174,8 +187,14 @@ class AgentNode:
         self.x: np.ndarray | None = None
         self.m = np.zeros(self.actor.msg_dim, dtype=np.float32)
         self.m_round = -1  # round of the held m^n; -1: none yet (zero message)
+        self.m_first: np.ndarray | None = None  # the episode's first m^n (frozen ablation)
         self.acted_round = -1
         self.action: np.ndarray | None = None
+
+    @property
+    def radio(self) -> bool:
+        """False for a message of size 0 (``none``): no uplink, no downlink."""
+        return self.actor.msg_dim > 0
 
     @property
     def m_is_zero(self) -> bool:
@@ -233,6 +252,9 @@ class AgentNode:
             return
         self.round, self.t_round_s = msg.round, msg.t_sim_s
         self.x = self.actor.embed(msg.array)
+        if not self.radio:  # nothing to send, nothing to wait for: act on the own state
+            self._act(msg.t_sim_s)
+            return
         data = self.codec.encode(self.x, kind=self.kind.UPLINK, sender=self.uav,
                                  receiver=self.codec.HELPER, round=msg.round,
                                  t_sim_s=msg.t_sim_s, dtype=self.dtype)
@@ -249,6 +271,8 @@ class AgentNode:
             self._drop(key, "late", payload)
             return
         self.m = msg.array.reshape(-1)
+        if self.m_first is None:
+            self.m_first = self.m.copy()
         self.m_round = msg.round
         self._act(msg.t_sim_s)
 
@@ -257,11 +281,20 @@ class AgentNode:
         if self.x is None or self.acted_round == self.round:
             return
         self.acted_round = self.round
-        self.action = self.actor.act(self.x, self.m, self.deterministic, self.rng)
+        self.action = self.actor.act(self.x, self.head_message(), self.deterministic,
+                                     self.rng)
         data = self.codec.encode(self.action, kind=self.kind.ACTION, sender=self.uav,
                                  receiver=self.codec.EMULATOR, round=self.round,
                                  t_sim_s=t_sim_s)
         self._send("act", data)
+
+    def head_message(self) -> np.ndarray:
+        """What the head reads in place of the held m^n (``ablation``, module docstring)."""
+        if self.ablation == "zero":
+            return np.zeros_like(self.m)
+        if self.ablation == "frozen" and self.m_first is not None:
+            return self.m_first
+        return self.m
 
     def _send(self, channel: str, data: bytes) -> None:
         self._publish(channel, data, self.uav)

@@ -113,6 +113,7 @@ class Transfer:
     delivered: bool = False
     wall_transport_s: float | None = None
     age_s: float | None = None
+    switch_s: float | None = None  # dl: when the UAV's new action takes effect, after t_k
 
     def record(self) -> dict:
         """The /link trace record (JSON-ready)."""
@@ -135,6 +136,7 @@ class Transfer:
             "delivered": self.delivered,
             "age_s": self.age_s,
             "wall_transport_s": self.wall_transport_s,
+            "switch_s": self.switch_s,
         }
 
     @property

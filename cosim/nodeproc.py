@@ -19,7 +19,7 @@ comparable across processes of one host.
 Run as a program (``--processes``)::
 
     python -m cosim.nodeproc --connect tcp/127.0.0.1:PORT --run-id RUN --policy P.pt \\
-        --node agent --uavs 0,1 [--dtype float16] [--stochastic --seed S]
+        --node agent --uavs 0,1 [--dtype float16] [--stochastic --seed S] [--ablation zero]
     python -m cosim.nodeproc --connect ... --run-id RUN --policy P.pt --node helper [--attention]
 
 The process loads the policy file itself, hosts the listed nodes (one session each) and exits
@@ -41,7 +41,7 @@ from collections.abc import Callable
 
 import zenoh
 
-from agents.node import ActorWeights, AgentNode
+from agents.node import ABLATIONS, ActorWeights, AgentNode
 from helper.node import HelperNode
 
 from . import wire
@@ -117,13 +117,16 @@ Publish = Callable[[str, bytes, "int | None"], None]
 
 
 def make_agent_node(policy, n: int, publish: Publish, *, dtype: str = "float32",
-                    deterministic: bool = True, seed: int | None = None) -> AgentNode:
-    """Agent node n of ``policy`` (a ``cosim.policy.Policy``), its actor weights copied out."""
+                    deterministic: bool = True, seed: int | None = None,
+                    ablation: str = "perfect") -> AgentNode:
+    """Agent node n of ``policy`` (a ``cosim.policy.Policy``), its actor weights copied out;
+    ``ablation``: the scenario's ``message.ablation``."""
     agents = policy.agents
     return AgentNode(
         n, ActorWeights.from_agents(agents, n),
         msg_shape_for(policy.method, agents.n_agents, agents.msg_dim, agents.embed_dim),
         codec=wire, publish=publish, dtype=dtype, deterministic=deterministic, seed=seed,
+        ablation=ablation,
     )
 
 
@@ -306,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--attention", action="store_true", help="helper: publish the scores")
     ap.add_argument("--stochastic", action="store_true", help="agents: sample actions")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ablation", default="perfect", choices=ABLATIONS,
+                    help="agents: what the head reads in place of m^n (message.ablation)")
     ap.add_argument("--lease-ms", type=int, default=1000)
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     args = ap.parse_args(argv)
@@ -333,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
                            lease_ms=args.lease_ms, watch_hub=True, inbox=inbox)
             r.node = make_agent_node(policy, n, r.publish, dtype=args.dtype,
                                      deterministic=not args.stochastic,
-                                     seed=args.seed * 100003 + n)
+                                     seed=args.seed * 100003 + n, ablation=args.ablation)
             runners.append(r)
     try:
         for r in runners:

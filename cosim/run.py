@@ -33,6 +33,7 @@ from .policy import Policy, load_shipped, shipped_path
 from .provenance import command_line, git_revision, versions
 from .runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
 from .trace import LINK_FIELDS
+from .world import WorldParams
 
 __all__ = ["run_command", "run_scenario", "episode_row", "write_outputs"]
 
@@ -40,7 +41,7 @@ EPISODE_COLUMNS = (
     "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "scenario_seed", "seed",
     "travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",
     "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction", "stale_dl_fraction",
-    "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype", "transport",
+    "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype", "ablation", "transport",
     "lost_ul", "lost_dl", "lost_act", "drops",
 )
 # "seed" is the episode's own seed (derived from scenario_seed and the episode index).
@@ -66,7 +67,7 @@ def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
         "mean_interval_s": res.mean_interval_s, "stale_ul_fraction": res.stale_ul_fraction,
         "stale_dl_fraction": res.stale_dl_fraction, "energy_ul_j": res.energy_ul_j,
         "energy_dl_j": res.energy_dl_j, "sim_time_s": res.sim_time_s, "wall_s": res.wall_s,
-        "dtype": scn.message.dtype, "transport": transport, "lost_ul": res.lost["ul"],
+        "dtype": scn.message.dtype, "ablation": scn.message.ablation, "transport": transport, "lost_ul": res.lost["ul"],
         "lost_dl": res.lost["dl"], "lost_act": res.lost["act"],
         "drops": int(sum(res.drops.values())),
     }
@@ -107,7 +108,7 @@ def _report(scn, rows: list[dict], manifest: dict) -> str:
         f"- {scn.world.num_uavs} UAVs; UL {scn.radio.uplink.power_dbm:g} dBm, "
         f"DL {scn.radio.downlink.power_dbm:g} dBm, B {scn.radio.bandwidth_hz / 1e6:g} MHz, "
         f"LoS model {scn.radio.los_model}, timed bits {scn.radio.timed_bits}, "
-        f"dtype {scn.message.dtype}",
+        f"dtype {scn.message.dtype}, messages {scn.message.ablation}",
         f"- episodes: {len(rows)} completed of {manifest['episodes_requested']}"
         + (" (interrupted)" if manifest["interrupted"] else ""),
         f"- transport: {manifest['transport']}; wall time {manifest['wall_time_s']:.1f} s; "
@@ -120,9 +121,10 @@ def _report(scn, rows: list[dict], manifest: dict) -> str:
         mean = {c: float(np.mean([r[c] for r in rows])) for c, _ in cols[1:]}
         lines.append("| **mean** | " + " | ".join(_fmt(mean[c]) for c, _ in cols[1:]) + " |")
     lines += ["", "Travel time: first arrival within the arrival radius, UAVs that never arrive "
-              "counted at the horizon. Collision risk: fraction of (UAV, round) samples with "
-              "the nearest other UAV closer than the collision radius. Stale: fraction of "
-              "(UAV, round) messages not delivered in their round (aborted at the cap or lost). "
+              "counted at the horizon. Collision risk: fraction of (flying UAV, plant sub-step) "
+              "samples with the nearest other UAV closer than the collision radius. Stale: "
+              "fraction of (flying UAV, round) messages not delivered in their round (aborted "
+              "at the cap or lost; landed UAVs send nothing). "
               "Energy: P_T x airtime summed over the episode (UL: the UAVs, DL: the BS).", ""]
     return "\n".join(lines)
 
@@ -135,7 +137,7 @@ def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict) 
     write_csv_atomic(pd.DataFrame(rows, columns=list(EPISODE_COLUMNS)), out / "episodes.csv")
     msg_rows = [{**rec, "episode": r.index} for r in results for rec in r.records]
     frame = pd.DataFrame(msg_rows, columns=[*LINK_FIELDS, "episode"])
-    for c in ("t_deliver_s", "pathloss_db", "snr_db", "age_s", "wall_transport_s"):
+    for c in ("t_deliver_s", "pathloss_db", "snr_db", "age_s", "wall_transport_s", "switch_s"):
         frame[c] = pd.to_numeric(frame[c], errors="coerce").astype("float64")
     write_parquet_atomic(frame, out / "messages.parquet", index=False)
     energy = [row for r in results for row in _energy_rows(r)]
@@ -161,6 +163,10 @@ def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
     if policy.num_uavs != scn.world.num_uavs:
         raise ValueError(f"world.num_uavs: the policy {ppath.name} is for {policy.num_uavs} UAVs "
                          f"(got {scn.world.num_uavs})")
+    obs_dim = WorldParams.from_config(scn.world).obs_dim
+    if policy.agents.obs_dim != obs_dim:
+        raise ValueError(f"world.observe_position: the policy {ppath.name} observes "
+                         f"{policy.agents.obs_dim} values, the scenario {obs_dim}")
     return policy, ppath
 
 

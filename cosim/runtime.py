@@ -300,20 +300,28 @@ class Runtime:
                 f"{self.n} (got {self.n})")
         self.method = policy.method
         self.dtype = scenario.message.dtype
+        self.ablation = scenario.message.ablation
         self.params = WorldParams.from_config(scenario.world)
+        if policy.agents.obs_dim != self.params.obs_dim:
+            raise ValueError(
+                f"world.observe_position: the scenario's observations have {self.params.obs_dim} "
+                f"entries, the policy's {policy.agents.obs_dim}")
         self.run_id = run_id or f"r{uuid.uuid4().hex[:10]}"
         self.keys = RunKeys(self.run_id)
         agents = policy.agents
         self.embed_dim = agents.embed_dim
         self.msg_shape = msg_shape_for(self.method, self.n, agents.msg_dim, agents.embed_dim)
-        self.has_scores = not self.method.strip().lower().startswith("vanilla")
+        # a message of size 0 (``none``): no helper, no radio -- the agents act on their own
+        self.radio = agents.msg_dim > 0
+        self.has_scores = self.radio and not self.method.strip().lower().startswith("vanilla")
         self.bus: _DirectBus | _ZenohBus | None = None
         self.threads: list[threading.Thread] = []
         self.runners: list[NodeRunner] = []
         self.processes: dict[str, subprocess.Popen] = {}
         self._tmpdirs: list[tempfile.TemporaryDirectory] = []
         self._torch_threads_before: int | None = None
-        self._node_names = [f"uav{n}" for n in range(self.n)] + ["helper"]
+        self._node_names = [f"uav{n}" for n in range(self.n)] + (["helper"] if self.radio
+                                                                 else [])
         self._inbox_routes: dict[str, tuple[str, Any]] = {}
         for n in range(self.n):
             self._inbox_routes[self.keys.ul_tx(n)] = ("ul", n)
@@ -376,8 +384,10 @@ class Runtime:
             subs, pubs, _ = agent_wiring(self.keys, n)
             node = make_agent_node(self.policy, n, bus.publisher(pubs), dtype=self.dtype,
                                    deterministic=self.options.deterministic,
-                                   seed=self._node_seed(n))
+                                   seed=self._node_seed(n), ablation=self.ablation)
             bus.add(node, subs, pubs)
+        if not self.radio:
+            return
         subs, pubs, _ = helper_wiring(self.keys, self.n)
         # the helper subscribes to ul/rx/* on zenoh: route every concrete key to it
         subs = {**{self.keys.ul_rx(n): "ul" for n in range(self.n)},
@@ -392,9 +402,11 @@ class Runtime:
     def _start_zenoh(self) -> None:
         opt = self.options
         bus = self.bus = _ZenohBus(self.keys, opt.listen)
-        out_keys = [self.keys.helper_ctl]
+        out_keys = [self.keys.helper_ctl] if self.radio else []
         for n in range(self.n):
-            out_keys += [self.keys.agent_ctl(n), self.keys.ul_rx(n), self.keys.dl_rx(n)]
+            out_keys.append(self.keys.agent_ctl(n))
+            if self.radio:
+                out_keys += [self.keys.ul_rx(n), self.keys.dl_rx(n)]
         bus.declare(out_keys)
         if opt.processes:
             self._spawn_processes()
@@ -416,14 +428,15 @@ class Runtime:
                            lease_ms=self.options.node_lease_ms, inbox=inbox)
             r.node = make_agent_node(self.policy, n, r.publish, dtype=self.dtype,
                                      deterministic=self.options.deterministic,
-                                     seed=self._node_seed(n))
+                                     seed=self._node_seed(n), ablation=self.ablation)
             specs.append(r)
-        subs, pubs, rep = helper_wiring(self.keys, self.n)
-        r = NodeRunner(ep, self.keys, "helper", subs, pubs, rep,
-                       lease_ms=self.options.node_lease_ms, inbox=inbox)
-        r.node = make_helper_node(self.policy, r.publish, dtype=self.dtype,
-                                  send_attention=self._send_attention())
-        specs.append(r)
+        if self.radio:
+            subs, pubs, rep = helper_wiring(self.keys, self.n)
+            r = NodeRunner(ep, self.keys, "helper", subs, pubs, rep,
+                           lease_ms=self.options.node_lease_ms, inbox=inbox)
+            r.node = make_helper_node(self.policy, r.publish, dtype=self.dtype,
+                                      send_attention=self._send_attention())
+            specs.append(r)
         self.runners = specs
         for r in specs:
             r.start(self.options.startup_timeout_s)
@@ -456,13 +469,16 @@ class Runtime:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         base = [sys.executable, "-m", "cosim.nodeproc", "--connect", self.bus.endpoint,
                 "--run-id", self.run_id, "--policy", str(path), "--dtype", self.dtype,
-                "--lease-ms", str(opt.node_lease_ms), "--seed", str(self.scenario.seed)]
+                "--lease-ms", str(opt.node_lease_ms), "--seed", str(self.scenario.seed),
+                "--ablation", self.ablation]
         if not opt.deterministic:
             base.append("--stochastic")
         groups = [list(range(i, min(i + opt.agents_per_process, self.n)))
                   for i in range(0, self.n, opt.agents_per_process)]
         jobs = [("helper", ["--node", "helper"] + (["--attention"]
                                                    if self._send_attention() else []))]
+        if not self.radio:
+            jobs = []  # no helper
         for g in groups:
             label = f"uav{g[0]}" if len(g) == 1 else f"uav{g[0]}-{g[-1]}"
             jobs.append((label, ["--node", "agent", "--uavs", ",".join(map(str, g))]))
@@ -478,7 +494,8 @@ class Runtime:
                     env=env, start_new_session=True)  # Ctrl-C reaches the orchestrator only
             finally:
                 log.close()
-        self._groups = {label: g for (label, _), g in zip(jobs[1:], groups, strict=True)}
+        agent_jobs = jobs[1:] if self.radio else jobs
+        self._groups = {label: g for (label, _), g in zip(agent_jobs, groups, strict=True)}
 
     def node(self, name: str):
         """The node object ``name`` (``uav3``, ``helper``) of an in-process run, else None."""
@@ -528,9 +545,10 @@ class Runtime:
                 shutdown[self.keys.agent_ctl(n)] = wire.encode(
                     np.zeros(0, np.float32), kind=wire.Kind.SHUTDOWN, sender=wire.EMULATOR,
                     receiver=n, round=0, t_sim_s=0.0)
-            shutdown[self.keys.helper_ctl] = wire.encode(
-                np.zeros(0, np.float32), kind=wire.Kind.SHUTDOWN, sender=wire.EMULATOR,
-                receiver=wire.HELPER, round=0, t_sim_s=0.0)
+            if self.radio:
+                shutdown[self.keys.helper_ctl] = wire.encode(
+                    np.zeros(0, np.float32), kind=wire.Kind.SHUTDOWN, sender=wire.EMULATOR,
+                    receiver=wire.HELPER, round=0, t_sim_s=0.0)
             for key, data in shutdown.items():
                 with contextlib.suppress(Exception):
                     bus.send(key, data)
@@ -706,183 +724,271 @@ class Runtime:
         return "zenoh-processes" if self.options.processes else "zenoh-threads"
 
     def _run(self, index, seed, tw, on_round, max_rounds) -> EpisodeResult:
-        scn, n, bus, keys = self.scenario, self.n, self.bus, self.keys
-        radio = scn.radio
-        ul_p, dl_p = float(radio.uplink.power_dbm), float(radio.downlink.power_dbm)
-        ul_cap, dl_cap = float(radio.uplink.max_delay_s), float(radio.downlink.max_delay_s)
-        timed = radio.timed_bits
-        t_min = float(scn.control.min_interval_s)
-        gen = torch.Generator().manual_seed(seed)
-        world = World(self.params, n_envs=1)
-        world.reset(gen)
-        channel = self._channel(seed)
-        ep = self._ep = _Episode(LinkEmulator(), None)
-        self._drain()  # stragglers of an earlier episode: discarded, not counted
-        ep = self._ep = _Episode(LinkEmulator(), tw)
-        ul_held, dl_held = HeldCopies(n), HeldCopies(n)
-        action = np.zeros((n, 2), dtype=np.float32)
-        energy = np.zeros((n, 2))
-        stale_ul = stale_dl = 0
-        intervals: list[float] = []
-        altitude = self.params.altitude_m
-        bs, dest = tuple(radio.bs_position_m), tuple(self.params.destination_m)
-        clock = time.perf_counter
-        t0_wall = clock()
-        empty = np.zeros(0, np.float32)
-        want_att = tw is not None and self._send_attention()
-
-        for m in range(n):
-            bus.send(keys.agent_ctl(m), self._frame(empty, wire.Kind.RESET, m, 0, 0.0))
-        bus.send(keys.helper_ctl, self._frame(np.array([1.0 if want_att else 0.0], np.float32),
-                                              wire.Kind.RESET, wire.HELPER, 0, 0.0))
-
+        ep = self._begin_episode(seed, tw)
         k = 0
         interrupted = True
-        def phase(emu, k, pos, direction, buf, power, cap, rx_key, held, t_gen):
-            """Time one direction's transfers from the bytes received; forward each delivered
-            one at its simulated delivery time, where its receiver now holds it."""
-            uavs = sorted(buf)
-            transfers = make_transfers(
-                direction, k, channel.state(pos, power), [buf[m][0].payload_bits for m in uavs],
-                [buf[m][0].header_bits for m in uavs], power, cap, timed, uavs=uavs,
-                payloads=[buf[m][1] for m in uavs])
-
-            def deliver(t: Transfer):
-                bus.send(rx_key(t.uav), t.payload)
-                held.deliver(t.uav, b"", t_gen, t.t_deliver_s)
-
-            emu.run_phase(transfers, deliver)
-            return transfers
-
         try:
-            while not bool(world.done[0]) and (max_rounds is None or k < max_rounds):
-                t_wall = clock()
-                emu = ep.emu
-                t_k = emu.now
-                ep.new_round(k)
-                pos = world.position[0].double().numpy()
-                obs = world.observe()[0].numpy()
-                if tw is not None:
-                    pos3 = np.concatenate((pos, np.full((n, 1), altitude)), axis=1)
-                    tw.poses(t_k, pos3, world.velocity[0].numpy(), world.arrived[0].numpy(),
-                             bs, dest)
-                # 1. observations -> agents -> uplink bytes
-                s0 = clock()
-                alive = bus.alive()
-                for m in range(n):
-                    if f"uav{m}" in alive:
-                        bus.send(keys.agent_ctl(m),
-                                 self._frame(obs[m], wire.Kind.OBSERVATION, m, k, t_k))
-                self._await("ul", {m for m in range(n) if f"uav{m}" in alive}, _uav_name)
-                ul_buf = ep.buffers["ul"]
-                s1 = clock()
-                # 2. uplink phase
-                ul_tr = phase(emu, k, pos, "ul", ul_buf, ul_p, ul_cap, keys.ul_rx, ul_held, t_k)
-                t_ul = emu.now
-                mask = np.zeros(n, np.float32)
-                for t in ul_tr:
-                    mask[t.uav] = 1.0 if t.delivered else 0.0
-                stale_ul += n - int(mask.sum())
-                s2 = clock()
-                # 3. the helper computes from what it holds
-                bus.send(keys.helper_ctl, self._frame(mask, wire.Kind.UL_END, wire.HELPER, k,
-                                                      t_ul))
-                self._await("dl", set(range(n)), _helper_name)
-                dl_buf = ep.buffers["dl"]
-                if want_att:
-                    self._await("att", {"att"}, _helper_name)
-                s3 = clock()
-                # 4. downlink phase; agents act on delivery
-                dl_tr = phase(emu, k, pos, "dl", dl_buf, dl_p, dl_cap, keys.dl_rx, dl_held, t_ul)
-                t_dl = emu.now
-                got_dl = {t.uav for t in dl_tr if t.delivered}
-                stale_dl += n - len(got_dl)
-                answered = set(ul_buf)
-                s4 = clock()
-                for m in sorted(answered - got_dl):
-                    bus.send(keys.agent_ctl(m), self._frame(empty, wire.Kind.DL_END, m, k, t_dl))
-                # 5. actions, interval, plant
-                self._await("act", answered, _uav_name)
-                act_buf = ep.buffers["act"]
-                s5 = clock()
-                for m, (msg, *_rest) in act_buf.items():
-                    action[m] = msg.array
-                ul_phase, dl_phase = t_ul - t_k, t_dl - t_ul
-                interval = max(t_min, ul_phase + dl_phase)
-                emu.advance_to(t_k + interval)
-                world.step(torch.from_numpy(action).unsqueeze(0), interval)
-                intervals.append(interval)
-                s6 = clock()
-                # bookkeeping: ages, transit, energy, records
-                ul_age = ul_held.age_s(t_ul)
-                dl_age = dl_held.age_s(t_dl)
-                for t in ul_tr:
-                    t.age_s = _age(ul_age[t.uav])
-                    hop1 = ul_buf[t.uav][2]  # agent -> hub, measured here
-                    # hub -> helper, reported by the helper on its downlink to this UAV
-                    hop2 = (dl_buf[t.uav][3] if t.uav in dl_buf else _NAN) if t.delivered else 0.0
-                    t.wall_transport_s = _sum_or_none(hop1, hop2)
-                    energy[t.uav, 0] += t.energy_j
-                for t in dl_tr:
-                    t.age_s = _age(dl_age[t.uav])
-                    hop1 = dl_buf[t.uav][2]  # helper -> hub
-                    # hub -> agent, reported by the agent on its action
-                    hop2 = (act_buf[t.uav][3] if t.uav in act_buf else _NAN) if t.delivered else 0.0
-                    t.wall_transport_s = _sum_or_none(hop1, hop2)
-                    energy[t.uav, 1] += t.energy_j
-                lost = {"ul": n - len(ul_buf), "dl": n - len(dl_buf),
-                        "act": len(answered - set(act_buf))}
-                for key_, v in lost.items():
-                    ep.lost[key_] += v
-                if want_att and "att" not in ep.buffers["att"]:
-                    ep.lost["att"] += 1
-                wall_round = time.perf_counter() - t_wall
-                rnd = {"round": k, "t_s": t_k, "ul_phase_s": ul_phase, "dl_phase_s": dl_phase,
-                       "interval_s": interval, "ul_delivered": int(mask.sum()),
-                       "dl_delivered": len(got_dl), "ul_lost": lost["ul"],
-                       "dl_lost": lost["dl"], "act_lost": lost["act"], "wall_s": wall_round}
-                ep.rounds_log.append(rnd)
-                recs = [t.record() for t in ul_tr] + [t.record() for t in dl_tr]
-                ep.records.extend(recs)
-                if tw is not None:
-                    for rec in recs:
-                        tw.link(rec)
-                    tw.round(rnd)
-                    att = ep.buffers["att"].get("att")
-                    if att is not None:
-                        tw.attention(k, t_ul, self.method, att[0].array)
-                s7 = clock()
-                st = ep.stage_wall_s
-                st["obs+ul"] += s1 - s0
-                st["ul_phase"] += s2 - s1
-                st["helper"] += s3 - s2
-                st["dl_phase"] += s4 - s3
-                st["act"] += s5 - s4
-                st["plant"] += s6 - s5
-                st["bookkeeping+trace"] += (s7 - s6) + (s0 - t_wall)
+            while not bool(ep.world.done[0]) and (max_rounds is None or k < max_rounds):
+                info = self._round(ep, index, k)
                 k += 1
                 if on_round is not None:
-                    on_round(RoundInfo(index, k - 1, t_k, interval, ul_phase, dl_phase,
-                                       bool(world.done[0]), wall_round))
+                    on_round(info)
             self._drain()  # late drop reports
             if tw is not None:
-                p = world.position[0].double().numpy()
-                tw.poses(ep.emu.now, np.concatenate((p, np.full((n, 1), altitude)), axis=1),
-                         world.velocity[0].numpy(), world.arrived[0].numpy(), bs, dest)
+                self._trace_poses(ep, ep.emu.now)
             interrupted = False
         finally:
             if tw is not None:
                 tw.set_metadata(rounds=k, interrupted_at_round=k if interrupted else -1)
-        rounds = max(k, 1)
+        return self._result(ep, index, seed, k)
+
+    # ------------------------------------------------------------------ episode stages
+    def _begin_episode(self, seed: int, tw) -> _Episode:
+        """A fresh world, channel and emulator; the nodes are told to forget the last episode."""
+        self._ep = _Episode(LinkEmulator(), None)
+        self._drain()  # stragglers of an earlier episode: discarded, not counted
+        world = World(self.params, n_envs=1)
+        world.reset(torch.Generator().manual_seed(seed))
+        ep = self._ep = _Episode(
+            LinkEmulator(), tw, world=world, channel=self._channel(seed),
+            ul_held=HeldCopies(self.n), dl_held=HeldCopies(self.n),
+            action=np.zeros((self.n, 2), dtype=np.float32), energy=np.zeros((self.n, 2)),
+            want_att=tw is not None and self._send_attention(),
+            # the shuffled ablation's own stream: starts, wind and channel stay the perfect run's
+            shuffle_rng=np.random.default_rng(np.random.SeedSequence([seed, 3])),
+            t0_wall=time.perf_counter())
+        empty = np.zeros(0, np.float32)
+        for m in range(self.n):
+            self.bus.send(self.keys.agent_ctl(m), self._frame(empty, wire.Kind.RESET, m, 0, 0.0))
+        if self.radio:
+            flag = np.array([1.0 if ep.want_att else 0.0], np.float32)
+            self.bus.send(self.keys.helper_ctl,
+                          self._frame(flag, wire.Kind.RESET, wire.HELPER, 0, 0.0))
+        return ep
+
+    def _round(self, ep: _Episode, index: int, k: int) -> RoundInfo:
+        """One control round (module docstring), stage by stage, each timed on the wall."""
+        t_wall = time.perf_counter()
+        r = self._start_round(ep, k)
+        stages = (("obs+ul", self._observe), ("ul_phase", self._uplink),
+                  ("helper", self._helper), ("dl_phase", self._downlink),
+                  ("act", self._actions), ("plant", self._plant))
+        st = ep.stage_wall_s
+        st["bookkeeping+trace"] += time.perf_counter() - t_wall
+        for name, stage in stages:
+            s = time.perf_counter()
+            stage(ep, r)
+            st[name] += time.perf_counter() - s
+        s = time.perf_counter()
+        wall_round = self._bookkeep(ep, r, t_wall)
+        st["bookkeeping+trace"] += time.perf_counter() - s
+        return RoundInfo(index, k, r.t_k, r.interval, r.t_ul - r.t_k, r.t_dl - r.t_ul,
+                         bool(ep.world.done[0]), wall_round)
+
+    def _start_round(self, ep: _Episode, k: int) -> _Round:
+        ep.new_round(k)
+        world = ep.world
+        r = _Round(k=k, t_k=ep.emu.now, pos=world.position[0].double().numpy(),
+                   flying=np.flatnonzero(~world.arrived[0].numpy()).tolist())
+        r.t_ul = r.t_dl = r.t_k
+        r.delivered = np.zeros(self.n, np.float32)
+        if ep.trace is not None:
+            self._trace_poses(ep, r.t_k)
+        return r
+
+    def _observe(self, ep: _Episode, r: _Round) -> None:
+        """1. Observations to the flying agents (landed ones are silent); with a radio, their
+        uplinks come back."""
+        obs = ep.world.observe()[0].numpy()
+        alive = self.bus.alive()
+        r.asked = {m for m in r.flying if _uav_name(m) in alive}
+        for m in sorted(r.asked):
+            self.bus.send(self.keys.agent_ctl(m),
+                          self._frame(obs[m], wire.Kind.OBSERVATION, m, r.k, r.t_k))
+        if self.radio:
+            self._await("ul", r.asked, _uav_name)
+
+    def _uplink(self, ep: _Episode, r: _Round) -> None:
+        """2. The uplink phase, timed from the bytes received from flying UAVs."""
+        if not self.radio:
+            return
+        radio = self.scenario.radio
+        buf = _only(ep.buffers["ul"], r.flying)
+        r.ul_tr = self._phase(ep, r, "ul", buf, {m: buf[m][1] for m in buf},
+                              float(radio.uplink.power_dbm), float(radio.uplink.max_delay_s),
+                              self.keys.ul_rx, ep.ul_held, r.t_k)
+        r.t_ul = ep.emu.now
+        for t in r.ul_tr:
+            r.delivered[t.uav] = 1.0 if t.delivered else 0.0
+        ep.stale_ul += len(r.flying) - int(r.delivered.sum())
+
+    def _helper(self, ep: _Episode, r: _Round) -> None:
+        """3. UL_END (delivered and flying masks): the helper computes from what it holds."""
+        if not self.radio:
+            return
+        masks = np.zeros((2, self.n), np.float32)
+        masks[0] = r.delivered
+        masks[1, r.flying] = 1.0
+        self.bus.send(self.keys.helper_ctl,
+                      self._frame(masks, wire.Kind.UL_END, wire.HELPER, r.k, r.t_ul))
+        self._await("dl", set(r.flying), _helper_name)
+        if ep.want_att:
+            self._await("att", {"att"}, _helper_name)
+
+    def _downlink(self, ep: _Episode, r: _Round) -> None:
+        """4. The downlink phase; an agent acts as soon as its downlink is delivered."""
+        if not self.radio:
+            return
+        radio = self.scenario.radio
+        buf = _only(ep.buffers["dl"], r.flying)
+        r.dl_tr = self._phase(ep, r, "dl", buf, self._dl_payloads(ep, buf),
+                              float(radio.downlink.power_dbm),
+                              float(radio.downlink.max_delay_s), self.keys.dl_rx, ep.dl_held,
+                              r.t_ul)
+        r.t_dl = ep.emu.now
+        r.got_dl = {t.uav for t in r.dl_tr if t.delivered}
+        ep.stale_dl += len(r.flying) - len(r.got_dl)
+
+    def _dl_payloads(self, ep: _Episode, buf: dict) -> dict[int, bytes]:
+        """The bytes each downlink carries: its own m^n, or (``shuffled`` ablation) the frame
+        the helper made for another UAV of this round, readdressed -- a cyclic shift of the
+        receivers by a random non-zero offset. Only the emulator sees every m^n of a round, so
+        this ablation is applied here; ``zero`` and ``frozen`` are applied by the agents."""
+        uavs = sorted(buf)
+        if self.ablation != "shuffled" or len(uavs) < 2:
+            return {m: buf[m][1] for m in uavs}
+        shift = int(ep.shuffle_rng.integers(1, len(uavs)))
+        return {m: wire.readdress(buf[uavs[(i + shift) % len(uavs)]][1], m)
+                for i, m in enumerate(uavs)}
+
+    def _phase(self, ep, r, direction, buf, payloads, power, cap, rx_key, held, t_gen):
+        """Time one direction's transfers from the bytes received; forward each delivered
+        one at its simulated delivery time, where its receiver now holds it."""
+        uavs = sorted(buf)
+        transfers = make_transfers(
+            direction, r.k, ep.channel.state(r.pos, power),
+            [buf[m][0].payload_bits for m in uavs], [buf[m][0].header_bits for m in uavs],
+            power, cap, self.scenario.radio.timed_bits, uavs=uavs,
+            payloads=[payloads[m] for m in uavs])
+
+        def deliver(t: Transfer):
+            self.bus.send(rx_key(t.uav), t.payload)
+            held.deliver(t.uav, b"", t_gen, t.t_deliver_s)
+
+        ep.emu.run_phase(transfers, deliver)
+        return transfers
+
+    def _actions(self, ep: _Episode, r: _Round) -> None:
+        """5. DL_END to the agents whose downlink will not come; collect every action."""
+        if self.radio:
+            r.answered = set(_only(ep.buffers["ul"], r.flying))
+            empty = np.zeros(0, np.float32)
+            for m in sorted(r.answered - r.got_dl):
+                self.bus.send(self.keys.agent_ctl(m),
+                              self._frame(empty, wire.Kind.DL_END, m, r.k, r.t_dl))
+        else:
+            r.answered = set(r.asked)
+        self._await("act", r.answered, _uav_name)
+        for m, (msg, *_rest) in _only(ep.buffers["act"], r.answered).items():
+            ep.action[m] = msg.array
+
+    def _plant(self, ep: _Episode, r: _Round) -> None:
+        """6. Integrate Delta_k = max(T_min, UL + DL phase); each new action takes effect when
+        its agent has it (DESIGN.md timing model, step 4), the previous one held until then."""
+        r.interval = max(float(self.scenario.control.min_interval_s), r.t_dl - r.t_k)
+        r.switch = self._switch_offsets(r)
+        ep.emu.advance_to(r.t_k + r.interval)
+        ep.world.step(torch.from_numpy(ep.action).unsqueeze(0), r.interval,
+                      switch_s=torch.from_numpy(r.switch).unsqueeze(0))
+        ep.intervals.append(r.interval)
+
+    def _switch_offsets(self, r: _Round) -> np.ndarray:
+        """Per UAV, seconds after t_k at which its new action takes effect: UL phase + its DL
+        delay when delivered, the DL phase end otherwise (0 without a radio). Recorded on the
+        DL transfers (``switch_s``)."""
+        switch = np.full(self.n, r.t_dl - r.t_k)
+        for t in r.dl_tr:
+            if t.delivered:
+                switch[t.uav] = t.t_deliver_s - r.t_k
+            t.switch_s = float(switch[t.uav])
+        return switch
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _bookkeep(self, ep: _Episode, r: _Round, t_wall: float) -> float:
+        """Ages, transit, energy, losses, records and the trace of round ``r``; returns the
+        round's wall time."""
+        self._account_transfers(ep, r)
+        buffers = ep.buffers
+        lost = {"ul": len(r.flying) - len(_only(buffers["ul"], r.flying)) if self.radio else 0,
+                "dl": len(r.flying) - len(_only(buffers["dl"], r.flying)) if self.radio else 0,
+                "act": len(r.answered - set(buffers["act"]))}
+        for key, v in lost.items():
+            ep.lost[key] += v
+        if ep.want_att and "att" not in buffers["att"]:
+            ep.lost["att"] += 1
+        ep.flying_rounds += len(r.flying)
+        wall_round = time.perf_counter() - t_wall
+        rnd = {"round": r.k, "t_s": r.t_k, "ul_phase_s": r.t_ul - r.t_k,
+               "dl_phase_s": r.t_dl - r.t_ul, "interval_s": r.interval,
+               "flying": len(r.flying), "ul_delivered": int(r.delivered.sum()),
+               "dl_delivered": len(r.got_dl), "ul_lost": lost["ul"], "dl_lost": lost["dl"],
+               "act_lost": lost["act"], "wall_s": wall_round}
+        ep.rounds_log.append(rnd)
+        recs = [t.record() for t in r.ul_tr] + [t.record() for t in r.dl_tr]
+        ep.records.extend(recs)
+        if ep.trace is not None:
+            for rec in recs:
+                ep.trace.link(rec)
+            ep.trace.round(rnd)
+            att = buffers["att"].get("att")
+            if att is not None:
+                ep.trace.attention(r.k, r.t_ul, self.method, att[0].array)
+        return wall_round
+
+    def _account_transfers(self, ep: _Episode, r: _Round) -> None:
+        """Age of the information each receiver uses, measured transit and energy."""
+        ul_buf, dl_buf, act_buf = (ep.buffers[c] for c in ("ul", "dl", "act"))
+        ul_age, dl_age = ep.ul_held.age_s(r.t_ul), ep.dl_held.age_s(r.t_dl)
+        for t in r.ul_tr:
+            t.age_s = _age(ul_age[t.uav])
+            # agent -> hub, measured here; hub -> helper, reported on the helper's downlink
+            hop2 = (dl_buf[t.uav][3] if t.uav in dl_buf else _NAN) if t.delivered else 0.0
+            t.wall_transport_s = _sum_or_none(ul_buf[t.uav][2], hop2)
+            ep.energy[t.uav, 0] += t.energy_j
+        for t in r.dl_tr:
+            t.age_s = _age(dl_age[t.uav])
+            # helper -> hub; hub -> agent, reported by the agent on its action
+            hop2 = (act_buf[t.uav][3] if t.uav in act_buf else _NAN) if t.delivered else 0.0
+            t.wall_transport_s = _sum_or_none(dl_buf[t.uav][2], hop2)
+            ep.energy[t.uav, 1] += t.energy_j
+
+    def _trace_poses(self, ep: _Episode, t_s: float) -> None:
+        world, n = ep.world, self.n
+        pos = world.position[0].double().numpy()
+        pos3 = np.concatenate((pos, np.full((n, 1), self.params.altitude_m)), axis=1)
+        dest = world.destination[0].double().numpy()
+        if (dest == dest[0]).all():  # the common destination: one marker
+            dest = dest[0]
+        ep.trace.poses(t_s, pos3, world.velocity[0].numpy(), world.arrived[0].numpy(),
+                       tuple(self.scenario.radio.bs_position_m), dest)
+
+    def _result(self, ep: _Episode, index: int, seed: int, k: int) -> EpisodeResult:
+        world, per = ep.world, max(ep.flying_rounds, 1)  # stale: of flying (UAV, round) pairs
         return EpisodeResult(
             index=index, seed=seed, summary=world.summary(), rounds=k,
-            sim_time_s=float(world.time_s[0]), wall_s=time.perf_counter() - t0_wall,
-            mean_interval_s=float(np.mean(intervals)) if intervals else _NAN,
-            stale_ul_fraction=stale_ul / (n * rounds), stale_dl_fraction=stale_dl / (n * rounds),
-            energy_j=energy, records=ep.records, rounds_log=ep.rounds_log, lost=dict(ep.lost),
-            drops=dict(ep.drops), drop_log=list(ep.drop_log), transit_s=list(ep.transit),
-            stage_wall_s=dict(ep.stage_wall_s),
+            sim_time_s=float(world.time_s[0]), wall_s=time.perf_counter() - ep.t0_wall,
+            mean_interval_s=float(np.mean(ep.intervals)) if ep.intervals else _NAN,
+            stale_ul_fraction=ep.stale_ul / per, stale_dl_fraction=ep.stale_dl / per,
+            energy_j=ep.energy, records=ep.records, rounds_log=ep.rounds_log,
+            lost=dict(ep.lost), drops=dict(ep.drops), drop_log=list(ep.drop_log),
+            transit_s=list(ep.transit), stage_wall_s=dict(ep.stage_wall_s),
         )
+
+
+def _only(buf: dict, uavs) -> dict:
+    """The entries of ``buf`` for ``uavs`` (a landed UAV's frame, if any came, is ignored)."""
+    keep = set(uavs)
+    return {m: v for m, v in buf.items() if m in keep}
 
 
 def _uav_name(slot) -> str:
@@ -917,8 +1023,41 @@ class _Episode:
     transit: list = field(default_factory=list)
     stage_wall_s: dict = field(default_factory=lambda: dict.fromkeys(
         ("obs+ul", "ul_phase", "helper", "dl_phase", "act", "plant", "bookkeeping+trace"), 0.0))
+    world: World | None = None
+    channel: Any = None
+    ul_held: HeldCopies | None = None  # what the helper holds per UAV
+    dl_held: HeldCopies | None = None  # what each agent holds
+    action: np.ndarray | None = None  # (N, 2): the latest action of each UAV (held)
+    energy: np.ndarray | None = None  # (N, 2): joules, UL and DL
+    want_att: bool = False
+    shuffle_rng: np.random.Generator | None = None
+    t0_wall: float = 0.0
+    stale_ul: int = 0
+    stale_dl: int = 0
+    flying_rounds: int = 0  # (flying UAV, round) pairs: what the stale fractions count
+    intervals: list = field(default_factory=list)
 
     def new_round(self, k: int) -> None:
         self.round = k
         for b in self.buffers.values():
             b.clear()
+
+
+@dataclass
+class _Round:
+    """What the stages of one round pass on to each other."""
+
+    k: int
+    t_k: float
+    pos: np.ndarray  # (N, 2) at t_k
+    flying: list[int]  # not arrived at t_k: the only UAVs that take part
+    t_ul: float = 0.0  # end of the uplink phase (t_k without a radio)
+    t_dl: float = 0.0  # end of the downlink phase
+    asked: set = field(default_factory=set)  # got an observation
+    answered: set = field(default_factory=set)  # whose action is awaited
+    delivered: np.ndarray | None = None  # (N,) 1.0 where the uplink was delivered
+    got_dl: set = field(default_factory=set)
+    ul_tr: list = field(default_factory=list)
+    dl_tr: list = field(default_factory=list)
+    interval: float = 0.0
+    switch: np.ndarray | None = None  # (N,) action switch offsets after t_k

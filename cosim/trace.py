@@ -191,6 +191,9 @@ _LINK_SPEC: dict[str, tuple[Any, dict]] = {
                                   "transfer [s]; null if it never had any")),
     "wall_transport_s": (_to_float, _d(_NUM, "measured zenoh transit, wall clock [s]; null "
                                              "if none")),
+    "switch_s": (_to_float, _d(_NUM, "dl: seconds after the round start t_k at which the UAV's "
+                                     "new action takes effect (t_deliver_s - t_k, or the DL "
+                                     "phase end - t_k when aborted); null on ul")),
 }
 LINK_FIELDS: tuple[str, ...] = tuple(_LINK_SPEC)
 _LINK_CONVERTERS = tuple((k, conv) for k, (conv, _) in _LINK_SPEC.items())

@@ -53,6 +53,7 @@ __all__ = [
     "encode",
     "decode",
     "peek_header",
+    "readdress",
     "header_size",
     "payload_size",
     "quantize_int8",
@@ -80,7 +81,8 @@ class Kind(IntEnum):
     DOWNLINK = 2  # m^n, helper -> agent
     OBSERVATION = 16  # o^n, orchestrator -> agent n: starts round k
     ACTION = 17  # u^n, agent n -> orchestrator
-    UL_END = 18  # delivered mask (N,), orchestrator -> helper: compute from what you hold
+    UL_END = 18  # (2, N) delivered and flying masks (or (N,) delivered), orchestrator ->
+    # helper: compute from what you hold
     DL_END = 19  # empty, orchestrator -> agent n: your DL of round k is not coming, act
     ATTENTION = 20  # scores (N, H, N), helper -> orchestrator (for the trace)
     RESET = 21  # empty, orchestrator -> node: new episode, forget held copies
@@ -295,6 +297,15 @@ def encode(
     )
     shape = struct.pack(f"<{x.ndim}H", *x.shape)
     return b"".join((fixed, shape, payload))
+
+
+def readdress(data, receiver: int) -> bytes:
+    """``data`` with its ``receiver`` field (offset 10) replaced; the CRC covers the payload
+    only, so the frame stays valid (the emulator's ``shuffled`` ablation)."""
+    peek_header(data)
+    out = bytearray(_byte_view(data))
+    struct.pack_into("<H", out, 10, _check_u("receiver", receiver, 16))
+    return bytes(out)
 
 
 def peek_header(data) -> WireHeader:

@@ -3,9 +3,12 @@
 The helper holds the latest embedding x^m it received from every UAV (stale fallback: a UAV
 whose uplink was aborted or lost keeps its older x^m; a UAV never heard from counts as zeros).
 When the orchestrator says the uplink phase of round k is over (an ``UL_END`` frame carrying
-the mask of the UAVs delivered in round k), it computes every m^n in *one* batched call of the
-policy message module, publishes one ``DOWNLINK`` frame per UAV on channel ``"dl"`` and, if
-asked, the attention scores as one ``ATTENTION`` frame on channel ``"att"``.
+the mask of the UAVs delivered in round k and the mask of the UAVs still flying), it computes
+every m^n in *one* batched call of the policy message module with the flying mask (landed UAVs
+are silent: their held x^m enters nobody's message), publishes one ``DOWNLINK`` frame per
+flying UAV on channel ``"dl"`` and, if asked, the attention scores as one ``ATTENTION`` frame
+on channel ``"att"``. A flying UAV whose uplink was not delivered is *stale*: its held x^m is
+used. An ``UL_END`` of shape ``(N,)`` (delivered mask only) means every UAV flies.
 
 zenoh does not order messages across different keys: ``UL_END`` (on the helper's control key)
 can overtake the forwarded uplinks (on ``ul/rx/<n>``) it announces. The helper then waits for
@@ -38,7 +41,8 @@ def _reason(exc: BaseException) -> str:
 class HelperNode:
     """The helper of ``n_agents`` UAVs running message module ``message_fn``.
 
-    ``message_fn``: a module called as ``message_fn(x)`` with ``x (N, embed_dim)`` returning
+    ``message_fn``: a module called as ``message_fn(x, flying)`` with ``x (N, embed_dim)`` and
+    ``flying (N,)`` bool returning
     ``(m (N, msg_dim), scores (N, H, N) or None)`` -- e.g. ``bank["policy"]`` of a
     ``helper.HelperBank``. ``msg_shape``: the wire shape of one m^n (``(msg_dim,)``, or
     ``(N - 1, embed_dim)`` for Vanilla). ``dtype``: wire dtype of the messages.
@@ -89,7 +93,8 @@ class HelperNode:
         self.x = np.zeros((self.n, self.embed_dim), dtype=np.float32)
         self.x_round = np.full(self.n, -1, dtype=np.int64)
         self.round = -1  # last round computed
-        self.pending = None  # (round, t_sim_s, delivered mask, wall deadline) awaiting uplinks
+        # (round, t_sim_s, delivered mask, flying mask, wall deadline) awaiting uplinks
+        self.pending = None
 
     # ------------------------------------------------------------------ input
     def handle(self, channel: str, payload: bytes, key: str = "") -> None:
@@ -121,7 +126,7 @@ class HelperNode:
         self.x_round[n] = msg.round
         p = self.pending
         if p is not None and msg.round == p[0] and not (p[2] & (self.x_round != p[0])).any():
-            self._compute(*p[:3])
+            self._compute(*p[:4])
 
     def _on_control(self, payload: bytes, key: str) -> None:
         try:
@@ -130,7 +135,7 @@ class HelperNode:
             self._drop(key, _reason(exc), payload)
             return
         k = self.kind
-        shapes = {k.UL_END: ((self.n,),), k.RESET: ((0,), (1,)), k.SHUTDOWN: ((0,),)}
+        shapes = {k.UL_END: ((self.n,), (2, self.n)), k.RESET: ((0,), (1,)), k.SHUTDOWN: ((0,),)}
         if msg.kind not in shapes:
             self._drop(key, "kind", payload)
         elif msg.array.shape not in shapes[msg.kind]:
@@ -142,12 +147,13 @@ class HelperNode:
                 self._drop(key, "late", payload)
                 return
             if self.pending is not None:  # a newer round overtook: finish the older one
-                self._compute(*self.pending[:3])
-            delivered = msg.array > 0.5
+                self._compute(*self.pending[:4])
+            delivered, flying = _masks(msg.array)
             if (delivered & (self.x_round != msg.round)).any():
-                self.pending = (msg.round, msg.t_sim_s, delivered, self.clock() + self.wait_s)
+                self.pending = (msg.round, msg.t_sim_s, delivered, flying,
+                                self.clock() + self.wait_s)
             else:
-                self._compute(msg.round, msg.t_sim_s, delivered)
+                self._compute(msg.round, msg.t_sim_s, delivered, flying)
         elif msg.kind == k.RESET:
             self.reset()
             if msg.array.shape == (1,):  # the episode's setting: publish attention scores?
@@ -158,20 +164,21 @@ class HelperNode:
     def poll(self) -> None:
         """Compute a pending round whose announced uplinks did not all come within wait_s."""
         p = self.pending
-        if p is not None and self.clock() >= p[3]:
-            self._compute(*p[:3])
+        if p is not None and self.clock() >= p[4]:
+            self._compute(*p[:4])
 
     # ------------------------------------------------------------------ compute
-    def _compute(self, rnd: int, t_sim_s: float, delivered: np.ndarray) -> None:
+    def _compute(self, rnd: int, t_sim_s: float, delivered: np.ndarray,
+                 flying: np.ndarray) -> None:
         self.pending = None
         self.round = rnd
         self.missing += int(np.count_nonzero(delivered & (self.x_round != rnd)))
         with torch.inference_mode():
-            m, scores = self.message_fn(torch.from_numpy(self.x))
+            m, scores = self.message_fn(torch.from_numpy(self.x), torch.from_numpy(flying))
         m = m.numpy()
         self.computed += 1
         enc = self.codec.encode
-        for n in range(self.n):
+        for n in np.flatnonzero(flying).tolist():  # a landed UAV gets no downlink
             data = enc(m[n].reshape(self.msg_shape), kind=self.kind.DOWNLINK,
                        sender=self.codec.HELPER, receiver=n, round=rnd, t_sim_s=t_sim_s,
                        dtype=self.dtype)
@@ -195,3 +202,11 @@ class HelperNode:
             self._publish("drop", json.dumps(report).encode(), None)
         except Exception:  # noqa: BLE001
             pass
+
+
+def _masks(array: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(delivered, flying) of an ``UL_END`` array: ``(N,)`` (all fly) or ``(2, N)``."""
+    if array.ndim == 1:
+        return array > 0.5, np.ones(array.shape, dtype=bool)
+    flying = array[1] > 0.5
+    return (array[0] > 0.5) & flying, flying

@@ -28,7 +28,7 @@ def link_record(**over):
         "airtime_s": 0.38, "payload_bits": 2016, "header_bits": 256, "timed_bits": 2272,
         "rate_bps": 5305.2, "pathloss_db": 104.1, "snr_db": 3.25, "los": True,
         "tx_power_dbm": 40.0, "max_delay_s": 1.0, "delivered": True, "age_s": 0.38,
-        "wall_transport_s": 0.00012,
+        "wall_transport_s": 0.00012, "switch_s": None,
     }
     rec.update(over)
     return rec
@@ -41,7 +41,8 @@ def write_everything(tw: TraceWriter) -> None:
     tw.round({**ROUND, "energy_j": 0.25, "n_stale": 1})
     tw.link(link_record())
     tw.link(link_record(direction="dl", uav=2, delivered=False, t_deliver_s=None,
-                        airtime_s=2.7, age_s=float("inf"), wall_transport_s=None))
+                        airtime_s=2.7, age_s=float("inf"), wall_transport_s=None,
+                        switch_s=2.7))
     pos = np.array([[0.0, 0.0, 100.0], [10.0, 5.0, 100.0], [20.0, -5.0, 110.0]])
     vel = np.array([[1.0, 0.0], [0.0, 2.0], [0.0, 0.0]])
     tw.poses(2.0, pos, vel, np.array([False, True, False]), [0.0, 0.0, 10.0],
@@ -70,6 +71,7 @@ def test_round_trip_every_channel(tmp_path):
     assert t_dl == 2_500_000_000
     assert dl["t_deliver_s"] is None and dl["delivered"] is False
     assert dl["age_s"] is None  # +inf has no JSON form
+    assert dl["switch_s"] == 2.7 and ul["switch_s"] is None  # the action switch: dl only
 
     t_r, rnd = out["/round"][0]
     assert t_r == 1_500_000_000
@@ -107,6 +109,19 @@ def test_round_trip_every_channel(tmp_path):
     assert md["method"] == "MHA_2" and md["scenario_hash"] == "abc123" and md["n"] == "3"
     assert md["interrupted"] == "false"
     assert json.loads(md["message_counts"])["/link"] == 2
+
+
+def test_poses_draw_one_destination_per_uav(tmp_path):
+    # the crossing start mode gives every UAV its own destination: one marker each
+    pos = np.array([[0.0, 0.0, 50.0], [10.0, 5.0, 50.0]])
+    dest = np.array([[100.0, 100.0], [0.0, 100.0]])
+    with TraceWriter(tmp_path / "d.mcap") as tw:
+        tw.poses(0.0, pos, np.zeros((2, 2)), np.array([False, False]), [0.0, 0.0, 10.0], dest)
+    _, scene = read_trace(tmp_path / "d.mcap", ["/uav/poses"])["/uav/poses"][0]
+    ents = {e["id"]: e for e in scene["entities"]}
+    assert "destination" not in ents
+    assert ents["destination/1"]["spheres"][0]["pose"]["position"]["x"] == 0.0
+    assert ents["destination/0"]["spheres"][0]["pose"]["position"]["x"] == 100.0
 
 
 def test_read_trace_topic_filter_and_frame(tmp_path):
