@@ -2,14 +2,27 @@
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from cosim import scenario as S
+from cosim.figures import bootstrap_mean
 from cosim.policy import Policy
-from cosim.report import clustered_rollout, seed_bands, write_report
+from cosim.report import (
+    build_report,
+    clip_band,
+    clustered_rollout,
+    load_run,
+    report_policies,
+    seed_bands,
+    trajectory_rollout,
+    value_of_communication,
+    write_report,
+)
 from cosim.sweep import run_sweep
 from cosim.table import table1
+from cosim.world import WorldParams
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,3 +66,92 @@ def test_report_writes_every_figure(tmp_path):
     snap = rollouts["isha3"]["snapshot"]
     assert snap["scores"].shape == (3, 4) and abs(snap["scores"].sum(axis=1) - 1).max() < 1e-5
     assert rollouts["vanilla"]["snapshot"] is None
+
+
+# ---------------------------------------------------------------------------- intervals
+def test_proportion_bands_never_leave_unit_interval():
+    # per-seed means 0, 0, 0.02 (risk) and 1, 1, 0.9 (arrival): mean -/+ t*s crosses 0 and 1
+    df = pd.DataFrame({"method": ["a"] * 3, "x": [1] * 3, "seed": [0, 1, 2],
+                       "collision_risk": [0.0, 0.0, 0.02], "arrived_fraction": [1.0, 1.0, 0.9],
+                       "travel_time_mean_s": [-1.0, 0.0, 10.0]})
+    risk = seed_bands(df, "x", "collision_risk").iloc[0]
+    assert risk["lo"] == 0.0 and 0.0 < risk["mean"] < risk["hi"] <= 1.0
+    arrived = seed_bands(df, "x", "arrived_fraction").iloc[0]
+    assert arrived["hi"] == 1.0 and 0.0 <= arrived["lo"] < arrived["mean"]
+    # not a proportion: the band is the plain t-interval (unclipped), unless bounds are given
+    travel = seed_bands(df, "x", "travel_time_mean_s").iloc[0]
+    assert travel["lo"] < -1.0
+    assert seed_bands(df, "x", "travel_time_mean_s", bounds=(0.0, 30.0)).iloc[0]["lo"] == 0.0
+    lo, hi = clip_band(np.array([-0.1, 0.2]), np.array([0.5, 1.3]), (0.0, 1.0))
+    assert lo.tolist() == [0.0, 0.2] and hi.tolist() == [0.5, 1.0]
+    mean, (blo, bhi) = bootstrap_mean([0.0] * 9 + [1.0])
+    assert mean == pytest.approx(0.1) and 0.0 <= blo <= mean <= bhi <= 1.0
+
+
+# ---------------------------------------------------------------------------- trajectories
+def test_crossing_start_is_not_forced_into_a_cluster():
+    scn = S.load(ROOT / "scenarios" / "crossing.yaml", ["world.horizon_s=3"])
+    pol = Policy.fresh("isha3", 8, seed=0, obs_dim=WorldParams.from_config(scn.world).obs_dim,
+                       share_parameters=True)
+    r = trajectory_rollout(scn, pol, seed=0)
+    assert r["start_mode"] == "crossing"
+    start, dest = r["positions"][0], r["destinations"]
+    centre = np.array(scn.world.start.crossing_center_m)
+    # each UAV flies to its own antipodal point through the centre, not to one common goal
+    assert np.allclose(start + dest, 2 * centre, atol=1e-3)
+    assert len({tuple(np.round(d, 3)) for d in dest}) == 8
+    paper = S.load(ROOT / "scenarios" / "paper.yaml", ["world.horizon_s=3"])
+    p = trajectory_rollout(paper, Policy.fresh("isha3", 4, seed=0), seed=0)
+    assert p["start_mode"] == "clustered"
+    assert np.allclose(p["destinations"], paper.world.destination_m)
+
+
+# ---------------------------------------------------------------------------- value of comm.
+def test_value_of_communication_section_from_a_tiny_real_run(tmp_path):
+    pols = tmp_path / "pols"
+    pols.mkdir()
+    for method in ("isha1", "none"):
+        Policy.fresh(method, 3, seed=1).save(pols / f"{method}.pt")
+    data = S.parse_yaml((ROOT / "scenarios" / "smoke.yaml").read_text())
+    data = S.apply_overrides(data, {"world.horizon_s": 3.0})
+    data["sweep"] = {"method": ["isha1", "none"], "radio.downlink.power_dbm": [10, 30],
+                     "message.ablation": ["perfect", "zero"]}
+    out = run_sweep(S.from_dict(data), tmp_path / "sw", jobs=2, options={
+        "episodes": 2, "policy_dir": str(pols), "trace": False, "runtime": {}})
+    assert not out.failed
+    run = load_run(tmp_path / "sw")
+    assert run.ablations == ["perfect", "zero"] and set(run.episodes["method"]) == {"isha1", "none"}
+    # the run's own policies (its manifest names the folder); 6 held-out starts per ablation
+    md = build_report(tmp_path / "sw", training=tmp_path / "no-logs", value_episodes=6)
+    text = md.read_text()
+    section = text[text.index("## Value of communication"):text.index("## Figures")]
+    for abl in ("perfect", "zero", "frozen", "shuffled"):
+        assert f"| isha1 | {abl} |" in section
+    assert "| none | perfect |" in section and "| none | zero |" not in section
+    assert "Δ risk vs none" in section  # each method paired against the none baseline
+    assert "### Co-simulated ablations" in section
+    assert section.count("| zero | 2 |") == 4  # (isha1, none) x 2 powers, 2 episodes each
+    png = tmp_path / "sw" / "report" / "value_of_communication.png"
+    assert png.exists() and png.stat().st_size > 10_000
+    assert "report/value_of_communication.png" in text
+    # Table 1 has the none row: agent networks without message input, nothing sent
+    none_row = [ln for ln in text.splitlines() if ln.startswith("| none | ") and "—" in ln
+                and ln.count("|") == 7][0]
+    n3 = table1(("none",), 3)["none"]
+    assert none_row.startswith(f"| none | {n3['agent_params']} | 0 | 0 | 0 |")
+
+
+def test_value_section_says_which_methods_have_no_policy(tmp_path):
+    paper = S.load(ROOT / "scenarios" / "paper.yaml", ["world.horizon_s=3"])
+    crossing = S.load(ROOT / "scenarios" / "crossing.yaml", ["world.horizon_s=3"])
+    pols, notes = report_policies(crossing, ["isha3", "none"], {})
+    assert not pols and len(notes) == 2  # the paper's 4-UAV policies do not fly 8 UAVs
+    pols, notes = report_policies(paper, ["isha1", "none"], {})
+    assert list(pols) == ["isha1"]
+    assert notes and notes[0].startswith("none: no shipped policy")
+    value = value_of_communication(paper, pols, episodes=3)
+    s = value["methods"]["isha1"]["zero"]
+    for key in ("collision_risk", "arrived_fraction"):
+        lo, hi = s[f"{key}_ci95"]
+        assert 0.0 <= lo <= hi <= 1.0
+    assert value["vs_none"] == {}
