@@ -121,3 +121,34 @@ def test_ctrl_c_keeps_completed_episodes_and_finishes_the_trace(tmp_path, policy
     md = read_metadata(tmp_path / "traces" / "episode_001.mcap")["uav-cosim"]
     assert md["interrupted"] == "true"
     assert len(read_trace(tmp_path / "traces" / "episode_001.mcap", "/round")["/round"]) == 6
+
+
+def test_none_method_runs_from_a_policy_file(tmp_path):
+    # no shipped `none` policy for smoke: a fresh one saved to a file flies; no radio at all
+    path = tmp_path / "none.pt"
+    Policy.fresh("none", 3, seed=3).save(path)
+    out = _run(tmp_path, "none", str(path), "--set", "method=none", "--transport", "direct")
+    ep = pd.read_csv(out / "episodes.csv")
+    assert ep.loc[0, "method"] == "none" and ep.loc[0, "mean_interval_s"] == pytest.approx(0.1)
+    assert ep.loc[0, "energy_ul_j"] == ep.loc[0, "energy_dl_j"] == 0.0
+    assert len(pd.read_parquet(out / "messages.parquet")) == 0
+    rounds = read_trace(out / "traces" / "episode_000.mcap", "/round")["/round"]
+    assert {m["interval_s"] for _, m in rounds} == {0.1}
+
+
+def test_message_ablation_from_set_and_in_a_sweep(tmp_path, policy_file):
+    zero = pd.read_csv(_run(tmp_path, "zero", policy_file, "--no-trace", "--transport",
+                            "direct", "--set", "message.ablation=zero") / "episodes.csv")
+    assert list(zero["ablation"]) == ["zero"]
+    # sweep keys are dotted scenario keys: the ablation sweeps like any other setting
+    out = tmp_path / "sweep"
+    rc = main(["run", SMOKE, "--out", str(out), "--episodes", "1", "--policy", policy_file,
+               "--quiet", "--no-trace", "--transport", "direct", "--jobs", "1", "--set",
+               "sweep={message.ablation: [perfect, zero]}"])
+    assert rc == 0
+    res = pd.read_parquet(out / "results.parquet")
+    assert sorted(res["message.ablation"]) == ["perfect", "zero"]
+    assert (res["ablation"] == res["message.ablation"]).all()
+    row = res[res["message.ablation"] == "zero"].iloc[0]
+    for col in ("travel_time_mean_s", "collision_risk", "rounds", "mean_interval_s"):
+        assert row[col] == zero.loc[0, col]  # the same run as the single one

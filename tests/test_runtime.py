@@ -380,3 +380,265 @@ def test_mcap_reads_back_and_every_link_record_obeys_the_timing_rule(tmp_path):
     scores = np.array(tr["/helper/attention"][0][1]["scores"], dtype=float)
     assert scores.shape == (3, 1, 3)
     np.testing.assert_allclose(scores.sum(-1), 1.0, atol=1e-6)
+
+
+# ---------------------------------------------------------------------------- the timing model
+
+
+class PerUavChannel:
+    """A test link: UAV n's rate is ``ul[n]`` on the uplink and ``dl[n]`` on the downlink (the
+    directions told apart by their transmit power); ``slow_near``: (point, radius, rate) -- a
+    UAV within ``radius`` of ``point`` gets ``rate`` both ways (a landed UAV would be slow)."""
+
+    def __init__(self, ul_power_dbm, ul, dl, slow_near=None):
+        self.ul_power, self.ul, self.dl, self.slow_near = ul_power_dbm, ul, dl, slow_near
+
+    def state(self, positions, power_dbm):
+        rate = np.array(self.ul if power_dbm == self.ul_power else self.dl, dtype=float)
+        if self.slow_near is not None:
+            point, radius, slow = self.slow_near
+            near = np.linalg.norm(np.asarray(positions) - point, axis=-1) <= radius
+            rate = np.where(near, slow, rate)
+        n = len(positions)
+        return LinkState(rate, np.full(n, np.nan), np.full(n, np.nan), np.ones(n, bool))
+
+
+def test_late_downlink_switches_the_action_later_inside_the_interval():
+    # ISHA_1, payload+header timed: UL 2328 bit at 10 kbit/s -> 0.2328 s for everyone.
+    # DL 984 bit at 10, 2, 1 kbit/s -> 0.0984 s, 0.492 s, 0.984 s > cap 0.5 (aborted).
+    #   DL phase 0.5 s; interval 0.2328 + 0.5 = 0.7328 s.
+    #   New action from t_k: UAV 0 at 0.2328 + 0.0984 = 0.3312 s, UAV 1 at 0.2328 + 0.492 =
+    #   0.7248 s, UAV 2 (aborted) at the DL phase end 0.7328 s.
+    scn = _scn(method="isha1")
+    chan = PerUavChannel(scn.radio.uplink.power_dbm, [1e4] * 3, [1e4, 2e3, 1e3])
+    seen = []
+    with Runtime(scn, _policy("isha1"), options=RuntimeOptions(transport="direct"),
+                 channel=chan) as rt:
+        def on_round(info):
+            seen.append(np.stack([rt.node(f"uav{m}").action for m in range(3)]))
+        res = rt.run_episode(0, max_rounds=3, on_round=on_round)
+        final = rt._ep.world.position.clone()
+    want = np.array([0.3312, 0.7248, 0.7328])
+    for rnd in res.rounds_log:
+        assert rnd["interval_s"] == pytest.approx(0.7328)
+    for k in range(3):
+        dl = sorted((r for r in res.records if r["direction"] == "dl" and r["round"] == k),
+                    key=lambda r: r["uav"])
+        np.testing.assert_allclose([r["switch_s"] for r in dl], want, atol=1e-12)
+        assert [r["delivered"] for r in dl] == [True, True, False]
+    assert all(r["switch_s"] is None for r in res.records if r["direction"] == "ul")
+    # the same plant stepped by hand with these switch times gives the same positions...
+    from cosim.runtime import episode_seed
+    from cosim.world import World, WorldParams
+
+    def replay(switch):
+        w = World(WorldParams.from_config(scn.world), n_envs=1)
+        w.reset(torch.Generator().manual_seed(episode_seed(scn.seed, 0)))
+        for a in seen:
+            w.step(torch.from_numpy(a).unsqueeze(0), 0.7328, switch_s=switch)
+        return w.position
+    torch.testing.assert_close(final, replay(torch.from_numpy(want).unsqueeze(0)), rtol=0,
+                               atol=0)
+    # ...and switching at once (the old model) would not
+    assert not torch.allclose(final, replay(None))
+
+
+def _homing_policy(method: str, n: int, gain: float = 3.0, damp: float = 1.5) -> Policy:
+    """Networks set by hand to a PD controller towards the own destination (messages unused):
+    u = tanh(-gain * (p - goal) / scale - damp * v / v_max), so UAVs really arrive."""
+    pol = Policy.fresh(method, n, seed=7)
+
+    def dense(mlp):
+        return [layer for layer in mlp.layers if getattr(layer, "weight", None) is not None]
+    enc, head = dense(pol.agents.policy.encoder), dense(pol.agents.policy.head)
+    with torch.no_grad():
+        for layer in enc + head:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        for i in range(4):  # encoder: each observation entry as a rectified (+, -) pair
+            enc[0].weight[:, i, 2 * i] = 1.0
+            enc[0].weight[:, i, 2 * i + 1] = -1.0
+        for layer in enc[1:]:
+            for j in range(8):
+                layer.weight[:, j, j] = 1.0
+        for axis in range(2):  # head: the PD law per axis, again as a rectified pair
+            for sign, col in ((1.0, 2 * axis), (-1.0, 2 * axis + 1)):
+                w = head[0].weight
+                w[:, 2 * axis, col], w[:, 2 * axis + 1, col] = -gain * sign, gain * sign
+                w[:, 4 + 2 * axis, col], w[:, 5 + 2 * axis, col] = -damp * sign, damp * sign
+        for layer in head[1:-1]:
+            for j in range(4):
+                layer.weight[:, j, j] = 1.0
+        for axis in range(2):
+            head[-1].weight[:, 2 * axis, axis] = 1.0
+            head[-1].weight[:, 2 * axis + 1, axis] = -1.0
+    return pol
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_landed_uavs_are_silent_and_hold_no_round(transport, tmp_path):
+    # UAVs fly home (PD policy); within 20 m of the destination the link is 1 kbit/s both
+    # ways: UL 2.328 s and DL 0.984 s, both aborted at their 0.5 s caps. Elsewhere 10 kbit/s:
+    # UL 0.2328 s, DL 0.0984 s. A landed UAV sits near the destination: if it still took part
+    # it would hold both phases at 0.5 s.
+    scn = _scn(method="isha1", **{"world.horizon_s": 40})
+    dest = np.array(scn.world.destination_m, float)
+    chan = PerUavChannel(scn.radio.uplink.power_dbm, [1e4] * 3, [1e4] * 3,
+                         slow_near=(dest, 20.0, 1e3))
+    with Runtime(scn, _homing_policy("isha1", 3), options=RuntimeOptions(transport=transport),
+                 channel=chan) as rt:
+        res = rt.run_episode(0, trace_path=tmp_path / "t.mcap")
+        helper = rt.node("helper")
+    states = [m for _, m in read_trace(tmp_path / "t.mcap", ["/uav/state"])["/uav/state"]]
+    assert len(states) == res.rounds + 1 and all(states[-1]["arrived"])
+    landed_rounds = 0
+    for k, rnd in enumerate(res.rounds_log):
+        arrived = np.array(states[k]["arrived"])  # at t_k
+        pos = np.array(states[k]["positions"])[:, :2]
+        flying = np.flatnonzero(~arrived).tolist()
+        near = np.linalg.norm(pos - dest, axis=-1) <= 20.0
+        assert rnd["flying"] == len(flying)
+        # records: exactly one UL and one DL per flying UAV, none for a landed one
+        assert sorted(r["uav"] for r in res.records if r["round"] == k) == sorted(flying * 2)
+        slow = any(near[m] for m in flying)
+        assert rnd["ul_phase_s"] == pytest.approx(0.5 if slow else 0.2328)
+        assert rnd["dl_phase_s"] == pytest.approx(0.5 if slow else 0.0984)
+        landed_rounds += bool(arrived.any() and near[arrived].all() and not slow)
+    assert landed_rounds > 0  # rounds where only the landed UAVs would have been slow
+    # energy: what the records of each UAV spent, nothing after its landing
+    for m in range(3):
+        mine = [r for r in res.records if r["uav"] == m]
+        spent = sum(10 ** ((r["tx_power_dbm"] - 30) / 10) * r["airtime_s"] for r in mine)
+        assert res.energy_j[m].sum() == pytest.approx(spent)
+    assert res.lost == {"ul": 0, "dl": 0, "act": 0, "att": 0}
+    assert helper.drops == {} and helper.missing == 0
+
+
+def test_helper_leaves_landed_uavs_out_of_every_message():
+    # UL_END (2, N): delivered and flying. UAV 2 landed: its held x enters no message and it
+    # gets no downlink; UAV 1 is flying but stale (its held x is used).
+    pol = _policy("mha3")
+    sent = []
+    from helper.node import HelperNode
+
+    node = HelperNode(3, pol.helper["policy"], (pol.agents.msg_dim,), codec=wire,
+                      publish=lambda ch, data, uav=None: sent.append((ch, data)))
+    x = torch.randn(3, 63, generator=torch.Generator().manual_seed(3))
+
+    def uplink(n, k):
+        node.handle("ul", wire.encode(x[n].numpy(), kind=wire.Kind.UPLINK, sender=n,
+                                      receiver=wire.HELPER, round=k, t_sim_s=0.0))
+    for n in range(3):  # round 0: everyone delivered and flying (the older (N,) mask)
+        uplink(n, 0)
+    node.handle("ctl", wire.encode(np.ones(3, np.float32), kind=wire.Kind.UL_END,
+                                   sender=wire.EMULATOR, receiver=wire.HELPER, round=0,
+                                   t_sim_s=0.1))
+    assert len([ch for ch, _ in sent if ch == "dl"]) == 3
+    sent.clear()
+    uplink(0, 1)  # round 1: UAV 0 delivered, UAV 1 stale, UAV 2 landed
+    masks = np.array([[1, 0, 0], [1, 1, 0]], np.float32)
+    node.handle("ctl", wire.encode(masks, kind=wire.Kind.UL_END, sender=wire.EMULATOR,
+                                   receiver=wire.HELPER, round=1, t_sim_s=0.2))
+    dl = [wire.decode(d) for ch, d in sent if ch == "dl"]
+    assert [m.receiver for m in dl] == [0, 1] and node.drops == {}
+    with torch.no_grad():
+        want, _ = pol.helper["policy"](x, torch.tensor([True, True, False]))
+        everyone, _ = pol.helper["policy"](x, torch.tensor([True, True, True]))
+    np.testing.assert_allclose(dl[0].array, want[0].numpy(), atol=1e-6)
+    np.testing.assert_allclose(dl[1].array, want[1].numpy(), atol=1e-6)
+    assert not np.allclose(dl[0].array, everyone[0].numpy(), atol=1e-4)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_none_method_has_no_radio_and_the_minimum_interval(transport, tmp_path):
+    scn = _scn(method="none")
+    with Runtime(scn, _policy("none"), options=RuntimeOptions(transport=transport)) as rt:
+        assert rt.node("helper") is None  # no helper at all
+        res = rt.run_episode(0, max_rounds=8, trace_path=tmp_path / "none.mcap")
+    assert res.rounds == 8 and res.records == []
+    for rnd in res.rounds_log:
+        assert rnd["interval_s"] == scn.control.min_interval_s
+        assert rnd["ul_phase_s"] == rnd["dl_phase_s"] == 0.0
+    assert res.energy_j.sum() == 0.0 and res.lost == {"ul": 0, "dl": 0, "act": 0, "att": 0}
+    assert res.stale_ul_fraction == res.stale_dl_fraction == 0.0
+    assert res.sim_time_s == pytest.approx(0.8)
+    tr = read_trace(tmp_path / "none.mcap")
+    assert tr["/link"] == [] and len(tr["/round"]) == 8 and tr["/drops"] == []
+
+
+def _actions_and_inputs(scn, pol, rounds, transport="direct"):
+    """Per round and agent: (x^n, the m^n it holds, what its head read, its action)."""
+    out = []
+    with Runtime(scn, pol, options=RuntimeOptions(transport=transport),
+                 channel=FixedRateChannel(10_000)) as rt:
+        def on_round(info):
+            nodes = [rt.node(f"uav{m}") for m in range(3)]
+            out.append([(a.x.copy(), a.m.copy(), a.head_message().copy(), a.action.copy())
+                        for a in nodes])
+            helper = rt.node("helper")
+            out[-1].append(helper.x.copy())  # what the helper computed from
+        rt.run_episode(0, max_rounds=rounds, on_round=on_round)
+    return out
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_zero_ablation_acts_as_an_agent_whose_message_is_zero(transport):
+    pol = _policy("isha1")
+    zero = _actions_and_inputs(_scn(method="isha1", **{"message.ablation": "zero"}), pol, 4,
+                               transport)
+    for k, agents in enumerate(zero):
+        for n, (x, m, read, action) in enumerate(agents[:3]):
+            w = ActorWeights.from_agents(pol.agents, n)
+            np.testing.assert_array_equal(read, 0.0)
+            np.testing.assert_allclose(action, w.act(x, np.zeros_like(m)), atol=1e-7)
+            if k > 0:  # it did receive a real message, which would have acted differently
+                assert np.abs(m).sum() > 0
+                assert not np.allclose(action, w.act(x, m), atol=1e-6)
+
+
+def test_frozen_and_shuffled_ablations():
+    pol = _policy("isha1")
+    frozen = _actions_and_inputs(_scn(method="isha1", **{"message.ablation": "frozen"}), pol, 4)
+    for n in range(3):
+        first = frozen[0][n][1]  # the first message received (round 0), held
+        for k in range(4):
+            x, m, read, action = frozen[k][n]
+            np.testing.assert_array_equal(read, first)
+            w = ActorWeights.from_agents(pol.agents, n)
+            np.testing.assert_allclose(action, w.act(x, first), atol=1e-7)
+    # shuffled: every agent reads the message the helper made for another UAV of the round
+    # (one cyclic shift of the receivers per round, never the own)
+    shuffled = _actions_and_inputs(_scn(method="isha1", **{"message.ablation": "shuffled"}),
+                                   pol, 6)
+    shifts = []
+    for k, (*agents, helper_x) in enumerate(shuffled):
+        with torch.no_grad():
+            made, _ = pol.helper["policy"](torch.from_numpy(helper_x), torch.ones(3, dtype=bool))
+        made = made.numpy()
+        got = [m for _, m, _, _ in agents]
+        match = [s for s in (1, 2) if all(np.allclose(got[n], made[(n + s) % 3], atol=1e-6)
+                                          for n in range(3))]
+        assert len(match) == 1, k
+        shifts.append(match[0])
+        for n, (x, m, read, action) in enumerate(agents):
+            np.testing.assert_array_equal(read, m)
+            w = ActorWeights.from_agents(pol.agents, n)
+            np.testing.assert_allclose(action, w.act(x, m), atol=1e-7)
+    assert len(set(shifts)) == 2  # the offset is drawn per round
+    # the starts and the wind are those of the perfect run: round 0's embeddings agree
+    perfect = _actions_and_inputs(_scn(method="isha1"), pol, 1)
+    for n in range(3):
+        np.testing.assert_array_equal(perfect[0][n][0], shuffled[0][n][0])
+
+
+def test_observation_of_the_policy_size_is_accepted():
+    # world.observe_position: 6 observation entries; the agent node takes the policy's size
+    scn = _scn(method="isha1", **{"world.observe_position": True})
+    pol = Policy.fresh("isha1", 3, seed=7, obs_dim=6)
+    with Runtime(scn, pol, options=RuntimeOptions(transport="direct"),
+                 channel=FixedRateChannel(10_000)) as rt:
+        res = rt.run_episode(0, max_rounds=3)
+        assert rt.node("uav0").drops == {}
+    assert res.lost == {"ul": 0, "dl": 0, "act": 0, "att": 0} and res.drops == {}
+    with pytest.raises(ValueError, match="observe_position"):
+        Runtime(scn, _policy("isha1"))

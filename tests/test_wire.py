@@ -352,3 +352,25 @@ def test_random_arrays_round_trip(values, dtype, sender, rnd):
         np.testing.assert_array_equal(m.array, x.astype(np.float16).astype(np.float32))
     elif x.size:
         assert np.max(np.abs(m.array - x)) <= m.scale / 2 * (1 + 1e-5) + 1e-30
+
+
+def test_readdress_changes_only_the_receiver():
+    # the emulator's shuffled ablation forwards another UAV's downlink to UAV 2: same payload,
+    # same CRC (it covers the payload only), receiver 2
+    x = np.linspace(-1, 1, 21, dtype=np.float32)
+    frame = wire.encode(x, kind=wire.Kind.DOWNLINK, sender=wire.HELPER, receiver=0, round=5,
+                        t_sim_s=1.25, dtype="int8")
+    moved = wire.readdress(frame, 2)
+    assert len(moved) == len(frame) and moved[:10] == frame[:10] and moved[12:] == frame[12:]
+    a, b = wire.decode(frame), wire.decode(moved)
+    assert (b.receiver, b.sender, b.round) == (2, wire.HELPER, 5)
+    np.testing.assert_array_equal(a.array, b.array)
+    with pytest.raises(wire.WireError):
+        wire.readdress(frame[:20], 2)
+    with pytest.raises(wire.WireError, match="field"):
+        wire.readdress(frame, 70000)
+
+
+def test_doc_describes_the_ul_end_masks():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "wire-format.md").read_text()
+    assert "shape `(2, N)`" in doc and "landed" in doc and "switch_s" in doc
