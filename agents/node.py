@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 __all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "drop_reason"]
 
 ABLATIONS = ("perfect", "zero", "frozen", "shuffled")

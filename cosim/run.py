@@ -67,8 +67,8 @@ def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
         "mean_interval_s": res.mean_interval_s, "stale_ul_fraction": res.stale_ul_fraction,
         "stale_dl_fraction": res.stale_dl_fraction, "energy_ul_j": res.energy_ul_j,
         "energy_dl_j": res.energy_dl_j, "sim_time_s": res.sim_time_s, "wall_s": res.wall_s,
-        "dtype": scn.message.dtype, "ablation": scn.message.ablation, "transport": transport, "lost_ul": res.lost["ul"],
-        "lost_dl": res.lost["dl"], "lost_act": res.lost["act"],
+        "dtype": scn.message.dtype, "ablation": scn.message.ablation, "transport": transport,
+        "lost_ul": res.lost["ul"], "lost_dl": res.lost["dl"], "lost_act": res.lost["act"],
         "drops": int(sum(res.drops.values())),
     }
 

@@ -2,7 +2,9 @@
 
 One :class:`Runtime` owns the plant (``cosim.world.World`` with E = 1), the link emulator
 (``cosim.linkemu``), the emulator's zenoh hub session, one agent node per UAV and one helper
-node. A control round k at simulation time t_k follows DESIGN.md's timing model exactly:
+node. A control round k at simulation time t_k follows DESIGN.md's timing model exactly; only
+the UAVs still flying at t_k take part (landed UAVs are silent: no observation, no uplink, no
+downlink, no energy, and no phase waits for them):
 
 1. ``OBSERVATION`` o^n -> agent n (``ctl/uav<n>``). The agent encodes x^n with its own actor
    slice and publishes the bytes on ``ul/tx/<n>``.
@@ -11,15 +13,23 @@ node. A control round k at simulation time t_k follows DESIGN.md's timing model 
    UAV's current rate at the uplink power: tau = bits / R. Delivered ones are forwarded
    unchanged on ``ul/rx/<n>`` at their simulated delivery time (in SimPy time order); the rest
    are aborted at ``max_delay_s``. The uplink phase ends when all are delivered or aborted.
-3. ``UL_END`` (delivered mask) -> helper (``ctl/helper``): the helper computes every m^n in one
-   batched call from the x it holds and publishes ``dl/tx/<n>`` (and ``att/tx/helper``).
+3. ``UL_END`` (delivered and flying masks) -> helper (``ctl/helper``): the helper computes
+   every flying m^n in one batched call from the x it holds (landed UAVs left out) and
+   publishes ``dl/tx/<n>`` (and ``att/tx/helper``).
 4. Downlinks are timed the same way with the base-station power and forwarded on
    ``dl/rx/<n>``; an agent acts as soon as its downlink arrives and publishes u^n on
    ``act/tx/<n>``. Only the agents whose downlink is not delivered get a ``DL_END``
    (``ctl/uav<n>``) and act with the m^n they hold.
-5. The control interval is Delta_k = max(control.min_interval_s, UL phase + DL phase); the world
-   integrates the collected actions (held: the last one, zero before any, for an agent that
-   did not answer) over Delta_k, wind throughout.
+5. The control interval is Delta_k = max(control.min_interval_s, UL phase + DL phase). UAV n's
+   new action takes effect at t_k + UL phase + its DL delay (the DL phase end when its DL was
+   not delivered): ``switch_s`` of ``World.step``, recorded on its DL ``/link`` record. Until
+   then the plant holds its previous action; wind acts throughout.
+
+Without a radio (``none``, message size 0) a round is steps 1 and 5 only: no helper node, the
+agents act on their own state at once, Delta_k = T_min. ``message.ablation``: ``zero`` and
+``frozen`` are applied by the agents (after decoding, before the head); ``shuffled`` by the
+emulator, the only party that sees every m^n of a round (it forwards on UAV n's downlink the
+frame made for another UAV, readdressed), from a generator of the episode seed's own.
 
 Per round that is six sequential one-way zenoh crossings (obs, UL tx, UL rx, DL tx, DL rx,
 action) -- the minimum for nodes that compute on the transport while the plant lives in the
