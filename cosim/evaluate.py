@@ -83,7 +83,7 @@ def rollout(
     messages: str = "perfect",
 ) -> dict[str, Any]:
     """Fly ``policy`` on ``scn`` for ``episodes`` held-out starts; the world's per-episode
-    metrics (:meth:`World.metrics`). The starts come from seed ``seed + offset`` (default
+    metrics (:meth:`World.metrics`) and ``final_position_m`` (E, N, 2). The starts come from seed ``seed + offset`` (default
     :data:`EVAL_SEED_OFFSET`; training's validation uses :data:`VALIDATION_SEED_OFFSET`)."""
     k = int(scn.evaluation.episodes if episodes is None else episodes)
     if k < 1:
@@ -117,7 +117,9 @@ def rollout(
             first = m.clone()
         a, _ = agents.act(x, _ablate(messages, m, first, shuffle_gen), deterministic=True)
         obs, _, _ = world.step(a, dt, gen)
-    return world.metrics()
+    out = world.metrics()
+    out["final_position_m"] = world.position.clone()  # where each UAV ended (or landed)
+    return out
 
 
 def evaluate_policy(
