@@ -631,14 +631,26 @@ def test_frozen_and_shuffled_ablations():
         np.testing.assert_array_equal(perfect[0][n][0], shuffled[0][n][0])
 
 
-def test_observation_of_the_policy_size_is_accepted():
-    # world.observe_position: 6 observation entries; the agent node takes the policy's size
-    scn = _scn(method="isha1", **{"world.observe_position": True})
+def test_crossing_observations_and_per_uav_destinations(tmp_path):
+    # crossing start: every UAV has its own destination and observes 6 values
+    # (world.observe_position); the agent node takes the policy's size, the trace draws one
+    # destination per UAV
+    scn = _scn(method="isha1", **{"world.observe_position": True,
+                                  "world.start.mode": "crossing",
+                                  "world.start.crossing_center_m": [100, 100],
+                                  "world.start.crossing_radius_m": 60})
     pol = Policy.fresh("isha1", 3, seed=7, obs_dim=6)
     with Runtime(scn, pol, options=RuntimeOptions(transport="direct"),
                  channel=FixedRateChannel(10_000)) as rt:
-        res = rt.run_episode(0, max_rounds=3)
+        res = rt.run_episode(0, max_rounds=3, trace_path=tmp_path / "c.mcap")
         assert rt.node("uav0").drops == {}
+        dest = rt._ep.world.destination[0].double().numpy()
     assert res.lost == {"ul": 0, "dl": 0, "act": 0, "att": 0} and res.drops == {}
+    _, scene = read_trace(tmp_path / "c.mcap", ["/uav/poses"])["/uav/poses"][0]
+    ents = {e["id"]: e for e in scene["entities"]}
+    for n in range(3):
+        p = ents[f"destination/{n}"]["spheres"][0]["pose"]["position"]
+        assert (p["x"], p["y"]) == pytest.approx(tuple(dest[n]))
+    assert len({tuple(d) for d in dest}) == 3
     with pytest.raises(ValueError, match="observe_position"):
         Runtime(scn, _policy("isha1"))
