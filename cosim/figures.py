@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
@@ -153,6 +154,24 @@ def _series(ep: pd.DataFrame) -> tuple[pd.DataFrame, list[tuple[str, str, dict]]
     return ep, [(m, _label(m), _style(m)) for m in _methods(ep)]
 
 
+def _unit_ylim(ax) -> None:
+    """Keep a proportion's axis inside [0, 1] (plus a margin of 3 % of the shown range)."""
+    lo, hi = ax.get_ylim()
+    lo, hi = max(lo, 0.0), min(hi, 1.0)
+    if hi <= lo:
+        lo, hi = 0.0, max(hi, 0.05)
+    pad = 0.03 * (hi - lo)
+    ax.set_ylim(lo - pad, hi + pad)
+
+
+def _log_ticks(axis) -> None:
+    """Log-axis ticks at 1, 2, 5 per decade, written plainly, without minor labels (the
+    default minor labels overlap on an axis that spans less than a decade)."""
+    axis.set_major_locator(mticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0), numticks=12))
+    axis.set_major_formatter(mticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(mticker.NullFormatter())
+
+
 def fig_versus(ep: pd.DataFrame, x: str, path: Path) -> Path:
     """The paper's Fig. 6: travel time, collision risk, arrived fraction and energy versus x,
     per method (and ablation). Bands: 95 % over seeds, proportions clipped to [0, 1]."""
@@ -173,6 +192,8 @@ def fig_versus(ep: pd.DataFrame, x: str, path: Path) -> Path:
             xs = b[x].to_numpy() * scale
             ax.plot(xs, b["mean"], label=label, **style)
             ax.fill_between(xs, b["lo"], b["hi"], alpha=0.15, color=style.get("color"))
+        if bounds == (0.0, 1.0):
+            _unit_ylim(ax)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
@@ -210,6 +231,7 @@ def fig_latency_cdf(msg: pd.DataFrame, path: Path) -> Path:
                 ax.step(lat[finite], ys[finite], where="post", ls=ls, label=lbl,
                         color=_style(method).get("color"))
         ax.set_xscale("log")
+        _log_ticks(ax.xaxis)
         ax.set_xlabel(f"{direction.upper()} latency per message (s)")
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)
@@ -318,8 +340,13 @@ def fig_attention(rollouts: dict, path: Path) -> Path | None:
     if not methods:
         return None
     n = np.asarray(rollouts[methods[0]]["snapshot"]["scores"]).shape[1]
-    fig, axes = plt.subplots(1, len(methods), figsize=(max(5.5, 0.9 * n + 2.5) * len(methods),
-                                                       3.4), squeeze=False, layout="constrained")
+    if n > 4:  # wide heatmaps: one above the other
+        fig, axes = plt.subplots(len(methods), 1, figsize=(0.9 * n + 3, 2.6 * len(methods)),
+                                 squeeze=False, layout="constrained")
+        axes = axes.T
+    else:
+        fig, axes = plt.subplots(1, len(methods), figsize=(5.5 * len(methods), 3.4),
+                                 squeeze=False, layout="constrained")
     for ax, method in zip(axes[0], methods, strict=True):
         snap = rollouts[method]["snapshot"]
         scores = np.asarray(snap["scores"])  # (H, N)
@@ -372,9 +399,8 @@ def fig_value(value: dict, path: Path) -> Path:
         ax.set_xlim(-0.6, max(len(methods), 1) - 0.4)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3, axis="y")
-    if key == "arrived_fraction":
-        ax.set_ylim(max(0.0, ax.get_ylim()[0]), min(1.02, max(ax.get_ylim()[1], 0.05)))
-    axes[0].set_ylim(bottom=0.0)
+    for ax in axes:
+        _unit_ylim(ax)
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
     fig.suptitle(f"value of communication: {value['episodes']} held-out starts per bar, perfect "
                  "channel; bars: 95 % bootstrap intervals", fontsize=10)
