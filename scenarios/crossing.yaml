@@ -88,8 +88,10 @@ training:                # as the paper scenario unless said
   episodes: 20000        # [ours] an upper bound: trainings of the shipped policies were cut by
                          # --time-budget (cosim/policies/crossing/README.md says how long each ran)
   n_envs: 64             # [ours] as the paper scenario
-  batch_size: 128        # [ours] 128 joint transitions = 1024 agent samples for the shared
-                         # networks: twice the updates per second of 256
+  batch_size: 64         # [ours] 64 joint transitions are 512 agent samples for the shared
+                         # networks (twice what each per-agent network of the paper scenario
+                         # sees at 256); updates are the cost on a CPU, and a smaller batch
+                         # buys ~4x the updates of 256
   buffer_size: 400000    # [ours] as the paper scenario
   gamma: 0.99            # [ours] as the paper scenario
   tau: 0.05              # [ours] as the paper scenario
