@@ -98,9 +98,11 @@ def _batch(b=32, n=3, seed=0, active_p=0.8, arrived_p=0.2) -> Batch:
 def _q_loss_by_hand(learner: SACLearner, bank: HelperBank, batch: Batch) -> torch.Tensor:
     """J_Q from the public network API, with the goal state's value for arrivals."""
     ag, cfg = learner.agents, learner.config
+    # landed agents are silent: the messages of a state see only the agents flying in it
+    flying, flying_next = batch.active, batch.active & ~batch.arrived
     with torch.no_grad():
         xt = ag.v_target_embed(batch.next_obs)
-        vt = ag.v_target_value(xt, bank("v", xt)[0])
+        vt = ag.v_target_value(xt, bank("v", xt, flying_next)[0])
         boot = torch.where(batch.arrived, torch.full_like(vt, cfg.absorbing_value), vt)
         y = batch.rew + cfg.gamma * boot
         xq1, xq2 = ag.q_embed(batch.obs, batch.act)
@@ -160,14 +162,16 @@ def test_policy_loss_trains_the_actor_only():
 
 def _q_loss_with_grad(learner, bank, batch):
     ag, cfg = learner.agents, learner.config
+    # landed agents are silent: the messages of a state see only the agents flying in it
+    flying, flying_next = batch.active, batch.active & ~batch.arrived
     with torch.no_grad():
         xt = ag.v_target_embed(batch.next_obs)
-        vt = ag.v_target_value(xt, bank("v", xt)[0])
+        vt = ag.v_target_value(xt, bank("v", xt, flying_next)[0])
         y = batch.rew + cfg.gamma * torch.where(
             batch.arrived, torch.full_like(vt, cfg.absorbing_value), vt
         )
     xq1, xq2 = ag.q_embed(batch.obs, batch.act)
-    q1, q2 = ag.q_values(xq1, bank("q1", xq1)[0], xq2, bank("q2", xq2)[0])
+    q1, q2 = ag.q_values(xq1, bank("q1", xq1, flying)[0], xq2, bank("q2", xq2, flying)[0])
     w = batch.active.float()
     return 0.5 * (w * ((q1 - y) ** 2 + (q2 - y) ** 2)).sum() / w.sum()
 
