@@ -377,17 +377,21 @@ def _run_policy_files(root: Path, manifest: dict) -> dict[str, Path]:
 
 
 def build_report(root: str | Path, training: str | Path | None = None,
-                 rollouts: bool = True, value_episodes: int = VALUE_EPISODES,
+                 rollouts: bool = True, value_episodes: int | None = None,
                  policy_dir: str | Path | None = None) -> Path:
     """Everything `cosim report DIR` shows: the run's tables and figures, the training curves
     (of `training`, else of the shipped policies), trajectory rollouts and the value of
     communication (`value_episodes` held-out starts per method and ablation; 0 skips it) of
     the policies that fit the run's scenario: those in `policy_dir`, else the files the run
-    flew, else the shipped ones; `none` is added to the value section when it has a policy."""
+    flew, else the shipped ones; `none` is added to the value section when it has a policy.
+    `value_episodes` defaults to :data:`VALUE_EPISODES` with `rollouts`, else 0: a report
+    without rollouts flies no policy at all."""
     from . import policy as policy_mod
     from . import scenario as scn_mod
     from .table import table1
 
+    if value_episodes is None:
+        value_episodes = VALUE_EPISODES if rollouts else 0
     root = Path(root)
     data = load_run(root)
     manifest_path = root / "manifest.json"
