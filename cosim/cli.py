@@ -269,7 +269,10 @@ def _add_run_parser(sub) -> None:
 def cmd_report(args) -> int:
     from .report import build_report
 
-    md = build_report(args.dir, training=args.training, rollouts=not args.no_rollouts)
+    if args.value_episodes is not None and args.value_episodes < 0:
+        raise UsageError(f"--value-episodes: must be >= 0, got {args.value_episodes}")
+    md = build_report(args.dir, training=args.training, rollouts=not args.no_rollouts,
+                      value_episodes=args.value_episodes, policy_dir=args.policy_dir)
     print(f"cosim report: {md} and {md.with_suffix('.html')} (figures in {md.parent / 'report'})")
     return 0
 
@@ -280,7 +283,14 @@ def add_report_parser(sub) -> None:
     p.add_argument("--training", metavar="DIR", default=None,
                    help="training folder(s) for Fig. 4 (default: the shipped policies' logs)")
     p.add_argument("--no-rollouts", action="store_true",
-                   help="skip Fig. 5 / Fig. 3 (clustered-start episodes of the shipped policies)")
+                   help="skip Fig. 5 / Fig. 3 and the value of communication (episodes of the "
+                        "shipped policies)")
+    p.add_argument("--value-episodes", type=int, default=None, metavar="K",
+                   help="held-out starts per method and message ablation in the value of "
+                        "communication section (default 100; 0 skips it)")
+    p.add_argument("--policy-dir", default=None, metavar="DIR",
+                   help="policy files <method>.pt for the rollouts and the value of "
+                        "communication (default: those the run used, else the shipped ones)")
     p.set_defaults(func=cmd_report)
 
 
