@@ -47,13 +47,17 @@ world:
   reward:
     goal_cap: 1.0        # [paper] r_g = 1
     distance_unit_m: 20  # [ours] as the paper scenario (r+ = r_g on the arrival circle)
-    collision_weight: 1.0  # [paper] the paper's r- (weight 1/N)
+    collision_weight: 0.0  # [ours] the paper's r- is off: with 8 UAVs its sum over everybody is a
+                           # ~-0.25 per round that a UAV can neither see nor change far from the
+                           # others (noise in the return); the penalty below replaces it
     min_distance_m: 1.0    # [ours] guard of the ^-0.5 singularity
-    collision_penalty: 10.0  # [ours] per round and neighbour, ramped from 0 at 30 m to 10 at
-                             # contact (6.7 at the 10 m collision radius). The paper's r- is
-                             # ~0.2 per round at 10 m: far less than the time lost to a detour,
-                             # so SAC would fly straight through. A pass through the centre in
-                             # contact costs ~30, a 1 s detour ~10 of the arrival's value 100
+    collision_penalty: 2.0   # [ours] per round and neighbour, ramped from 0 at 30 m to 2 at
+                             # contact. Measured with straight flights (every UAV flies at its
+                             # destination): the discounted value of the start is 54 without
+                             # contacts and 36 with them, so avoiding pays, and arriving through
+                             # the centre still pays more than hovering far from it (<= 20).
+                             # At 10 the straight flight was worth -55: SAC then learnt to keep
+                             # away from the centre and never arrive (first attempt, 8k updates)
     safety_radius_m: 30.0    # [ours] 3 collision radii: the cost starts before the contact
 
 radio:
