@@ -164,7 +164,9 @@ def test_cli_evaluate_json_and_user_errors(smoke_run, tmp_path, capsys):
     res = cosim("evaluate", str(SMOKE), "--method", "isha1", "--policy", str(out / POLICY),
                 "--episodes", "2", "--json", *sets)
     assert res.returncode == 0, res.stderr
-    assert tuple(json.loads(res.stdout)) == JSON_KEYS
+    got = json.loads(res.stdout)
+    assert set(JSON_KEYS) <= set(got)  # plus the 95 % intervals and the ablation used
+    assert got["messages"] == "perfect" and len(got["collision_risk_ci95"]) == 2
     bad = [
         (("evaluate", str(SMOKE), "--method", "mha3", "--policy", str(out / POLICY)), "--method"),
         (("evaluate", str(SMOKE), "--method", "isha1", "--policy", str(tmp_path / "x.pt")),
