@@ -688,7 +688,8 @@ class World:
             raise ValueError(f"dt_s must be a positive finite number, got {dt_s!r}")
         prm = self.params
         E, N = self.n_envs, self.n_uavs
-        a = torch.as_tensor(action, dtype=self.dtype, device=self.device)
+        # the plant is not differentiable: an action straight from a network is taken as data
+        a = torch.as_tensor(action, dtype=self.dtype, device=self.device).detach()
         if a.shape != (E, N, ACT_DIM):
             raise ValueError(f"action must have shape {(E, N, ACT_DIM)}, got {tuple(a.shape)}")
         acc = action_to_accel(a, prm.max_accel_mps2)
