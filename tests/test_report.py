@@ -145,7 +145,12 @@ def test_value_section_says_which_methods_have_no_policy(tmp_path):
     paper = S.load(ROOT / "scenarios" / "paper.yaml", ["world.horizon_s=3"])
     crossing = S.load(ROOT / "scenarios" / "crossing.yaml", ["world.horizon_s=3"])
     pols, notes = report_policies(crossing, ["isha3", "none"], {})
-    assert not pols and len(notes) == 2  # the paper's 4-UAV policies do not fly 8 UAVs
+    # crossing ships none (8 UAVs) but not isha3
+    assert list(pols) == ["none"] and len(notes) == 1 and notes[0].startswith("isha3: no shipped")
+    small = crossing.model_copy(update={"world": crossing.world.model_copy(
+        update={"num_uavs": 4})})
+    pols, notes = report_policies(small, ["none"], {})
+    assert not pols and "8 UAVs" in notes[0]  # a policy that does not fit is left out, with why
     pols, notes = report_policies(paper, ["isha1", "none"], {})
     assert list(pols) == ["isha1"]
     assert notes and notes[0].startswith("none: no shipped policy")
