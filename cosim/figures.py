@@ -401,7 +401,9 @@ def fig_value(value: dict, path: Path) -> Path:
         ax.grid(alpha=0.3, axis="y")
     for ax in axes:
         _unit_ylim(ax)
-    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
+    # below the panels: at the upper right it ran into the title
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=5,
+               fontsize=8)
     fig.suptitle(f"value of communication: {value['episodes']} held-out starts per bar, perfect "
                  "channel; bars: 95 % bootstrap intervals", fontsize=10)
     return _save(fig, path)
