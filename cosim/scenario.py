@@ -179,7 +179,8 @@ class MessageConfig(_Section):
         "perfect",
         description="what each agent's head reads in place of its message: perfect (the message "
         "itself), zero, frozen (the episode's first message), shuffled (another UAV's message of "
-        "the same round); measures the value of communication",
+        "the same round; in cosim run the emulator re-addresses it among the UAVs with a "
+        "downlink that round); measures the value of communication",
     )
 
 
