@@ -83,24 +83,18 @@ def rollout(
     messages: str = "perfect",
 ) -> dict[str, Any]:
     """Fly ``policy`` on ``scn`` for ``episodes`` held-out starts; the world's per-episode
-    metrics (:meth:`World.metrics`) and ``final_position_m`` (E, N, 2). The starts come from seed ``seed + offset`` (default
-    :data:`EVAL_SEED_OFFSET`; training's validation uses :data:`VALIDATION_SEED_OFFSET`)."""
+    metrics (:meth:`World.metrics`) and ``final_position_m`` (E, N, 2). The starts come from
+    seed ``seed + offset`` (default :data:`EVAL_SEED_OFFSET`; training's validation uses
+    :data:`VALIDATION_SEED_OFFSET`)."""
     k = int(scn.evaluation.episodes if episodes is None else episodes)
     if k < 1:
         raise ValueError(f"--episodes: must be >= 1, got {k}")
     if messages not in ABLATIONS:
         raise ValueError(f"--messages: must be one of {', '.join(ABLATIONS)}, got {messages!r}")
     params = WorldParams.from_config(scn.world)
-    if policy.num_uavs != params.num_uavs:
-        raise ValueError(
-            f"world.num_uavs: the scenario has {params.num_uavs} UAVs, the policy was trained "
-            f"for {policy.num_uavs}"
-        )
-    if policy.agents.obs_dim != params.obs_dim:
-        raise ValueError(
-            f"world.observe_position: the scenario's observations have {params.obs_dim} "
-            f"entries, the policy's {policy.agents.obs_dim}"
-        )
+    why = policy.mismatch(params.num_uavs, params.obs_dim)
+    if why:
+        raise ValueError(why)
     base = int(scn.seed if seed is None else seed)
     gen = torch.Generator().manual_seed(base + (EVAL_SEED_OFFSET if offset is None else offset))
     shuffle_gen = torch.Generator().manual_seed(base + _SHUFFLE_STREAM)

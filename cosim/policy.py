@@ -66,6 +66,17 @@ class Policy:
             agents = SACAgents(num_uavs, helper.message_dim, obs_dim, shared=share_parameters)
         return cls(method, agents, helper, dict(helper_options), {"trained": False})
 
+    def mismatch(self, num_uavs: int, obs_dim: int) -> str | None:
+        """Why these networks cannot fly a world of ``num_uavs`` UAVs with observations of
+        ``obs_dim`` entries, naming the scenario key at fault; None when they can."""
+        if self.num_uavs != num_uavs:
+            return (f"world.num_uavs: the policy is for {self.num_uavs} UAVs, the scenario has "
+                    f"{num_uavs}")
+        if self.agents.obs_dim != obs_dim:
+            return (f"world.observe_position: the policy observes {self.agents.obs_dim} values, "
+                    f"the scenario's observations have {obs_dim}")
+        return None
+
     def to_state(self, execution_only: bool = False) -> dict[str, Any]:
         """Plain data. ``execution_only`` keeps what a UAV and the helper need to fly: the
         actor (``agents.policy.*``) and the helper's ``"policy"`` message module; the critics,

@@ -160,13 +160,9 @@ def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
         raise ValueError(f"method: the policy {ppath.name} is for {policy.method!r}, the scenario "
                          f"says {scn.method!r} (got {scn.method!r}); pass --set "
                          f"method={policy.method}")
-    if policy.num_uavs != scn.world.num_uavs:
-        raise ValueError(f"world.num_uavs: the policy {ppath.name} is for {policy.num_uavs} UAVs "
-                         f"(got {scn.world.num_uavs})")
-    obs_dim = WorldParams.from_config(scn.world).obs_dim
-    if policy.agents.obs_dim != obs_dim:
-        raise ValueError(f"world.observe_position: the policy {ppath.name} observes "
-                         f"{policy.agents.obs_dim} values, the scenario {obs_dim}")
+    why = policy.mismatch(scn.world.num_uavs, WorldParams.from_config(scn.world).obs_dim)
+    if why:
+        raise ValueError(f"{why} (policy {ppath.name})")
     return policy, ppath
 
 

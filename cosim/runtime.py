@@ -304,18 +304,13 @@ class Runtime:
         self.options = options or RuntimeOptions()
         self.fixed_channel = channel
         self.n = int(scenario.world.num_uavs)
-        if policy.num_uavs != self.n:
-            raise ValueError(
-                f"world.num_uavs: the policy is for {policy.num_uavs} UAVs, the scenario has "
-                f"{self.n} (got {self.n})")
         self.method = policy.method
         self.dtype = scenario.message.dtype
         self.ablation = scenario.message.ablation
         self.params = WorldParams.from_config(scenario.world)
-        if policy.agents.obs_dim != self.params.obs_dim:
-            raise ValueError(
-                f"world.observe_position: the scenario's observations have {self.params.obs_dim} "
-                f"entries, the policy's {policy.agents.obs_dim}")
+        why = policy.mismatch(self.n, self.params.obs_dim)
+        if why:
+            raise ValueError(why)
         self.run_id = run_id or f"r{uuid.uuid4().hex[:10]}"
         self.keys = RunKeys(self.run_id)
         agents = policy.agents

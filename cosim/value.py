@@ -25,12 +25,7 @@ def _fits(scn, policy) -> str | None:
     from .world import WorldParams
 
     params = WorldParams.from_config(scn.world)
-    if policy.num_uavs != params.num_uavs:
-        return f"trained for {policy.num_uavs} UAVs, the scenario has {params.num_uavs}"
-    if policy.agents.obs_dim != params.obs_dim:
-        return (f"observations of {policy.agents.obs_dim} entries, the scenario's have "
-                f"{params.obs_dim}")
-    return None
+    return policy.mismatch(params.num_uavs, params.obs_dim)
 
 
 def value_of_communication(scn, policies: dict, episodes: int = VALUE_EPISODES,
