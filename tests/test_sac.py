@@ -106,7 +106,7 @@ def _q_loss_by_hand(learner: SACLearner, bank: HelperBank, batch: Batch) -> torc
         boot = torch.where(batch.arrived, torch.full_like(vt, cfg.absorbing_value), vt)
         y = batch.rew + cfg.gamma * boot
         xq1, xq2 = ag.q_embed(batch.obs, batch.act)
-        q1, q2 = ag.q_values(xq1, bank("q1", xq1)[0], xq2, bank("q2", xq2)[0])
+        q1, q2 = ag.q_values(xq1, bank("q1", xq1, flying)[0], xq2, bank("q2", xq2, flying)[0])
         w = batch.active.float()
         return 0.5 * (w * ((q1 - y) ** 2 + (q2 - y) ** 2)).sum() / w.sum()
 
