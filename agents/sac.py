@@ -162,8 +162,9 @@ def fused_mlp(
 
     ``h`` is agent-major ``(S*N, M, in)`` (slot s = rows ``s*N:(s+1)*N``); returns
     ``(S*N, M, out)``. Each layer is one ``baddbmm`` on the slots' weights concatenated along
-    the agent axis (with shared parameters, one weight set per slot serving its N*M rows); ``frozen[s]`` detaches slot s's weights. ``last=False`` stops before the
-    final linear layer (for heads whose output sizes differ between slots).
+    the agent axis (with shared parameters, one weight set per slot serving its N*M rows);
+    ``frozen[s]`` detaches slot s's weights. ``last=False`` stops before the final linear
+    layer (for heads whose output sizes differ between slots).
     """
     frozen = tuple(frozen) if frozen is not None else (False,) * len(mlps)
     layers = list(mlps[0].layers)

@@ -9,9 +9,10 @@ air-relative velocity ``v`` (m/s); the control is a normalised acceleration
 UAV's next action takes effect. :meth:`World.step` takes per-UAV switching times inside the
 interval (causal timing: the co-simulation applies an action when the agent has computed it,
 after its downlink); until its switch a UAV holds its previous action. The world integrates an
-interval ``dt`` in ``ceil(dt / substep_s)`` equal sub-steps (see :mod:`agents.kinematics` for the integrator and the wind models), so a 1.0 s step
-is computed like ten 0.1 s steps. Wind is independent per UAV and axis and moves the UAV
-without changing its air-relative velocity. There is no boundary: a UAV can leave the region.
+interval ``dt`` in ``ceil(dt / substep_s)`` equal sub-steps (see :mod:`agents.kinematics` for
+the integrator and the wind models), so a 1.0 s step is computed like ten 0.1 s steps. Wind
+is independent per UAV and axis and moves the UAV without changing its air-relative velocity.
+There is no boundary: a UAV can leave the region.
 
 Arrival. A UAV arrives the first time its path enters the disc of radius ``arrival_radius_m``
 around the destination. The path inside a sub-step is taken as the straight segment between the
@@ -568,8 +569,9 @@ class World:
         Start positions are sampled (``params.start``) unless ``positions`` ``(E, N, 2)`` are
         given (hand-built scenarios; UAVs given inside the arrival disc count as arrived at 0 s).
         ``velocities`` default to 0; ``destinations`` (with ``positions``) default to the
-        common ``destination_m``. Held actions start at 0. The generator (or sequence of E generators) is kept for the
-        following steps. Returns the observations ``(E, N, OBS_DIM)``.
+        common ``destination_m``. Held actions start at 0. The generator (or sequence of E
+        generators) is kept for the following steps. Returns the observations
+        ``(E, N, obs_dim)``.
         """
         wind = self.params.wind
         needs_rand = positions is None or (wind.model == "ou" and wind.std_mps > 0)
@@ -725,7 +727,8 @@ class World:
         d_m = self._masked_distances(self.position, active, out=True)
         reward, r_plus, r_minus, d_goal = self._reward(d_m, active, rewarded)
         last_on = live & (t0 + (n_sub - 1) * h < horizon)
-        nearest, at_risk, last_onsets = self._sample_contacts(d_m, last_on, active & last_on[:, None])
+        nearest, at_risk, last_onsets = self._sample_contacts(
+            d_m, last_on, active & last_on[:, None])
         onsets += last_onsets
         self._metrics.count_round(live)
 

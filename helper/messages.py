@@ -263,7 +263,9 @@ class ISHA(nn.Module):
         )
 
 
-_OPTIONS = {"none": (), "vanilla": (), "mha": ("combine", "beta"), "isha": ("sub_dim", "beta", "activation")}
+_OPTIONS = {
+    "none": (), "vanilla": (), "mha": ("combine", "beta"), "isha": ("sub_dim", "beta", "activation")
+}
 
 
 def _parse(name: str) -> tuple[str, int]:
