@@ -1,1 +1,1 @@
-"""UAV side: kinematics, per-agent SAC networks, the learner and the agent node."""
+"""UAV side: per-agent (or shared) SAC networks, the learner, the replay buffer, the agent node."""

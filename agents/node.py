@@ -19,7 +19,7 @@ is applied there (the node reads what arrives, as with ``perfect``).
 
 The node knows neither zenoh nor the wire format's module: the caller injects a ``codec``
 (an object with ``encode``, ``decode``, ``peek_header``, ``Kind``, ``HELPER`` and
-``EMULATOR``, i.e. the module ``cosim.wire``) and a ``publish(channel, payload, uav)``
+``EMULATOR``, i.e. the module ``cosim.net.wire``) and a ``publish(channel, payload, uav)``
 function. Incoming bytes are handed to :meth:`AgentNode.handle` with the channel they arrived
 on (``"ctl"`` or ``"dl"``). Every malformed, unexpected or late input is dropped and counted
 (:attr:`AgentNode.drops`) and reported once on the ``"drop"`` channel (a small JSON object);

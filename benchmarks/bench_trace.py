@@ -10,7 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.trace import TraceWriter, read_trace
+from cosim.trace.trace import TraceWriter, read_trace
 
 
 def make_record(k: int) -> dict:

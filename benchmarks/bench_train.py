@@ -33,9 +33,9 @@ from agents.replay import ReplayBuffer
 from agents.sac import SACConfig, SACLearner
 from agents.spaces import ACT_DIM
 from cosim import scenario as scn_mod
+from cosim.jobs.train import keep_freed_memory
+from cosim.plant.world import World, WorldParams
 from cosim.policy import Policy
-from cosim.train import keep_freed_memory
-from cosim.world import World, WorldParams
 from helper.batched import StackedMessages
 
 METHODS = ("none", "vanilla", "mha3", "isha3", "isha1")

@@ -3,7 +3,7 @@
     python benchmarks/bench_transport.py [--n 2000] [--processes]
 
 In-process (default): hub session + relay thread (the emulator's role) + an "agent" client and
-a "helper" client, all in this process (cosim.transport.measure_roundtrip). One message in
+a "helper" client, all in this process (cosim.net.transport.measure_roundtrip). One message in
 flight at a time.
   one-way     agent put -> helper mailbox, two zenoh hops (agent -> hub -> helper) + relay
   round trip  agent put -> helper echoes -> agent mailbox, four hops + two relays + the
@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-from cosim import wire
-from cosim.transport import (
+from cosim.net import wire
+from cosim.net.transport import (
     Keys,
     Mailbox,
     declare_publisher,
@@ -39,8 +39,8 @@ from cosim.transport import (
 _ECHO = textwrap.dedent(
     """
     import sys
-    from cosim import wire
-    from cosim.transport import Keys, Mailbox, declare_publisher, open_client, wait_matching
+    from cosim.net import wire
+    from cosim.net.transport import Keys, Mailbox, declare_publisher, open_client, wait_matching
     endpoint, run_id, express = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
     keys = Keys(run_id)
     s = open_client(endpoint)

@@ -13,7 +13,7 @@ import time
 
 import torch
 
-from cosim.world import WindParams, World, WorldParams
+from cosim.plant.world import WindParams, World, WorldParams
 
 
 def bench(n_envs: int, n_uavs: int, wind: str, seconds: float, dtype: torch.dtype) -> float:

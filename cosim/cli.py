@@ -14,7 +14,7 @@ import sys
 from rich.console import Console
 from rich.table import Table
 
-from . import scenario as scn_mod
+from cosim import scenario as scn_mod
 
 EXIT_USAGE = 2
 
@@ -82,14 +82,14 @@ def cmd_schema(args) -> int:
 
 # ---------------------------------------------------------------------------- table
 def cmd_table(args) -> int:
-    from . import table
+    from cosim.jobs import table
 
     return table.run(args)
 
 
 # ---------------------------------------------------------------------------- train
 def cmd_train(args) -> int:
-    from . import train as train_mod
+    from cosim.jobs import train as train_mod
 
     scn = _load_scenario(args.scenario, args.set)
     method = _check_method(args.method or scn.method, scn)
@@ -110,8 +110,8 @@ def cmd_train(args) -> int:
 
 # ---------------------------------------------------------------------------- evaluate
 def cmd_evaluate(args) -> int:
-    from . import evaluate as eval_mod
-    from .train import set_threads
+    from cosim.jobs import evaluate as eval_mod
+    from cosim.jobs.train import set_threads
 
     scn = _load_scenario(args.scenario, args.set)
     method = _check_method(args.method or scn.method, scn)
@@ -211,7 +211,7 @@ def _add_train_parsers(sub) -> None:
 
 # ---------------------------------------------------------------------------- run
 def cmd_run(args) -> int:
-    from . import run as run_mod
+    from cosim.jobs import run as run_mod
 
     return run_mod.run_command(args)
 
@@ -267,7 +267,7 @@ def _add_run_parser(sub) -> None:
 
 # ---------------------------------------------------------------------------- report
 def cmd_report(args) -> int:
-    from .report import build_report
+    from cosim.jobs.report import build_report
 
     if args.value_episodes is not None and args.value_episodes < 0:
         raise UsageError(f"--value-episodes: must be >= 0, got {args.value_episodes}")

@@ -19,9 +19,8 @@ import torch
 
 from agents.networks import SACAgents
 from agents.spaces import OBS_DIM
+from cosim.atomic import write_bytes_atomic
 from helper import HelperBank
-
-from .atomic import write_bytes_atomic
 
 FORMAT = "uav-cosim-policy/1"
 _ACTOR_PREFIX = "policy."  # SACAgents.policy: the actor's encoder and head

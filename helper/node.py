@@ -15,7 +15,7 @@ can overtake the forwarded uplinks (on ``ul/rx/<n>``) it announces. The helper t
 the announced uplinks -- computing as soon as the last one arrives -- and, should one never
 come, computes with what it holds once :meth:`HelperNode.poll` finds ``wait_s`` passed.
 
-Like the agent node it knows neither zenoh nor the codec module: ``codec`` (``cosim.wire``)
+Like the agent node it knows neither zenoh nor the codec module: ``codec`` (``cosim.net.wire``)
 and ``publish(channel, payload, uav)`` are injected; :meth:`HelperNode.handle` takes the bytes
 of one message and the channel it arrived on (``"ul"`` or ``"ctl"``) and never raises.
 """

@@ -19,10 +19,10 @@ import torch
 from agents.networks import SACAgents, StackedLinear
 from agents.spaces import ACT_DIM
 from cosim import scenario as scn_mod
-from cosim.evaluate import paired_differences, rollout, summary_with_intervals
+from cosim.jobs.evaluate import paired_differences, rollout, summary_with_intervals
+from cosim.jobs.train import train
+from cosim.plant.world import StartParams, WindParams, World, WorldParams
 from cosim.policy import Policy
-from cosim.train import train
-from cosim.world import StartParams, WindParams, World, WorldParams
 from helper import HelperBank
 from helper.batched import StackedMessages
 
@@ -146,7 +146,7 @@ def test_a_contact_inside_a_long_round_is_seen_on_the_sub_steps():
 
 
 def test_collision_penalty_ramps_inside_the_safety_radius():
-    from cosim.world import RewardParams
+    from cosim.plant.world import RewardParams
 
     rw = RewardParams(collision_weight=0.0, collision_penalty=10.0, safety_radius_m=30.0,
                       distance_unit_m=20.0)

@@ -5,7 +5,13 @@ import pytest
 
 import netmodel as nm
 from cosim import scenario as S
-from cosim.linkemu import FixedRateChannel, HeldCopies, LinkEmulator, RadioChannel, make_transfers
+from cosim.link.emulator import (
+    FixedRateChannel,
+    HeldCopies,
+    LinkEmulator,
+    RadioChannel,
+    make_transfers,
+)
 
 
 def test_phase_times_and_aborts_by_hand():

@@ -7,9 +7,8 @@ import pandas as pd
 import pytest
 
 from cosim import scenario as S
-from cosim.figures import bootstrap_mean
-from cosim.policy import Policy
-from cosim.report import (
+from cosim.jobs.figures import bootstrap_mean
+from cosim.jobs.report import (
     build_report,
     clip_band,
     clustered_rollout,
@@ -20,9 +19,10 @@ from cosim.report import (
     value_of_communication,
     write_report,
 )
-from cosim.sweep import run_sweep
-from cosim.table import table1
-from cosim.world import WorldParams
+from cosim.jobs.sweep import run_sweep
+from cosim.jobs.table import table1
+from cosim.plant.world import WorldParams
+from cosim.policy import Policy
 
 ROOT = Path(__file__).resolve().parents[1]
 

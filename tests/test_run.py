@@ -11,7 +11,7 @@ import pytest
 from cosim import scenario as S
 from cosim.cli import main
 from cosim.policy import Policy
-from cosim.trace import read_metadata, read_trace
+from cosim.trace.trace import read_metadata, read_trace
 
 SMOKE = str(S.builtin_path("smoke"))
 METRICS = ["travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",
@@ -102,8 +102,8 @@ def test_user_errors_exit_2(tmp_path, policy_file, capsys):
 
 
 def test_ctrl_c_keeps_completed_episodes_and_finishes_the_trace(tmp_path, policy_file):
-    from cosim.run import run_scenario
-    from cosim.runtime import RuntimeOptions
+    from cosim.jobs.run import run_scenario
+    from cosim.runtime.runtime import RuntimeOptions
 
     def interrupt(info):
         if info.episode == 1 and info.round == 5:

@@ -16,18 +16,18 @@ import torch
 
 from agents.node import ActorWeights
 from cosim import scenario as S
-from cosim import wire
-from cosim.linkemu import FixedRateChannel, LinkState
-from cosim.policy import Policy
-from cosim.runtime import Runtime, RuntimeOptions
-from cosim.trace import read_trace
-from cosim.transport import (
+from cosim.link.emulator import FixedRateChannel, LinkState
+from cosim.net import wire
+from cosim.net.transport import (
     Liveliness,
     declare_publisher,
     free_tcp_endpoint,
     open_client,
     wait_matching,
 )
+from cosim.policy import Policy
+from cosim.runtime.runtime import Runtime, RuntimeOptions
+from cosim.trace.trace import read_trace
 
 SMOKE = S.builtin_path("smoke")
 
@@ -428,8 +428,8 @@ def test_late_downlink_switches_the_action_later_inside_the_interval():
         assert [r["delivered"] for r in dl] == [True, True, False]
     assert all(r["switch_s"] is None for r in res.records if r["direction"] == "ul")
     # the same plant stepped by hand with these switch times gives the same positions...
-    from cosim.runtime import episode_seed
-    from cosim.world import World, WorldParams
+    from cosim.plant.world import World, WorldParams
+    from cosim.runtime.runtime import episode_seed
 
     def replay(switch):
         w = World(WorldParams.from_config(scn.world), n_envs=1)

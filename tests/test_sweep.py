@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 from cosim import scenario as S
+from cosim.jobs.sweep import plan, run_sweep
 from cosim.policy import Policy
-from cosim.sweep import plan, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 # Columns that measure the wall clock, not the simulation: they differ run to run.

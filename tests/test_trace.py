@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from cosim.trace import (
+from cosim.trace.trace import (
     LINK_FIELDS,
     METADATA_NAME,
     TOPICS,

@@ -14,9 +14,9 @@ import pytest
 import torch
 
 from cosim import scenario as scn_mod
-from cosim.evaluate import JSON_KEYS, evaluate_policy
+from cosim.jobs.evaluate import JSON_KEYS, evaluate_policy
+from cosim.jobs.train import BEST, CHECKPOINT, LOG, MANIFEST, POLICY, VALIDATION, Trainer, train
 from cosim.policy import Policy
-from cosim.train import BEST, CHECKPOINT, LOG, MANIFEST, POLICY, VALIDATION, Trainer, train
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "scenarios" / "smoke.yaml"

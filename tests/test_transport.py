@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import wire
-from cosim.transport import (
+from cosim.net import wire
+from cosim.net.transport import (
     Keys,
     Liveliness,
     Mailbox,
@@ -340,8 +340,8 @@ _CHILD = textwrap.dedent(
     """
     import sys, time
     import numpy as np
-    from cosim import wire
-    from cosim.transport import Keys, Liveliness, declare_publisher, open_client, wait_matching
+    from cosim.net import wire
+    from cosim.net.transport import Keys, Liveliness, declare_publisher, open_client, wait_matching
     endpoint, run_id = sys.argv[1], sys.argv[2]
     keys = Keys(run_id)
     s = open_client(endpoint, lease_ms=500)

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cosim import wire
-from cosim.wire import HELPER, Kind, WireError, decode, encode, header_size, payload_size
+from cosim.net import wire
+from cosim.net.wire import HELPER, Kind, WireError, decode, encode, header_size, payload_size
 
 # A small message whose bytes are pinned here and printed in docs/wire-format.md.
 GOLDEN_ARRAY = np.array([1.0, -2.0, 0.5], dtype=np.float32)

@@ -1,5 +1,5 @@
-"""Tests of the UAV world (cosim.world), its kinematics (agents.kinematics) and the PettingZoo
-adapter (cosim.pettingzoo_env)."""
+"""Tests of the UAV world (cosim.plant.world), its kinematics (cosim.plant.kinematics) and the
+PettingZoo adapter (cosim.plant.pettingzoo)."""
 
 from __future__ import annotations
 
@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from agents.kinematics import (
+from agents.spaces import ACT_DIM, OBS_DIM
+from cosim.plant.kinematics import (
     gaussian_displacement_variance,
     ou_coefficients,
     ou_displacement_variance,
 )
-from agents.spaces import ACT_DIM, OBS_DIM
-from cosim.world import RewardParams, StartParams, WindParams, World, WorldParams, summarize
+from cosim.plant.world import RewardParams, StartParams, WindParams, World, WorldParams, summarize
 
 NO_WIND = WindParams(model="none")
 
@@ -514,7 +514,7 @@ def test_from_config_namespace_mapping_and_pydantic():
 
 # ------------------------------------------------------------------------------ PettingZoo
 def small_env(**kw):
-    from cosim.pettingzoo_env import UavParallelEnv
+    from cosim.plant.pettingzoo import UavParallelEnv
 
     params = WorldParams(num_uavs=3, horizon_s=20.0, start=StartParams(mode="clustered"))
     return UavParallelEnv(params, **kw)

@@ -18,9 +18,9 @@ comparable across processes of one host.
 
 Run as a program (``--processes``)::
 
-    python -m cosim.nodeproc --connect tcp/127.0.0.1:PORT --run-id RUN --policy P.pt \\
+    python -m cosim.net --connect tcp/127.0.0.1:PORT --run-id RUN --policy P.pt \\
         --node agent --uavs 0,1 [--dtype float16] [--stochastic --seed S] [--ablation zero]
-    python -m cosim.nodeproc --connect ... --run-id RUN --policy P.pt --node helper [--attention]
+    python -m cosim.net --connect ... --run-id RUN --policy P.pt --node helper [--attention]
 
 The process loads the policy file itself, hosts the listed nodes (one session each) and exits
 on a ``SHUTDOWN`` frame, when the emulator's liveliness token disappears, or when its parent
@@ -34,7 +34,6 @@ import math
 import os
 import queue
 import struct
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -42,10 +41,9 @@ from collections.abc import Callable
 import zenoh
 
 from agents.node import ABLATIONS, ActorWeights, AgentNode
+from cosim.net import wire
+from cosim.net.transport import Keys, Liveliness, declare_publisher, open_client, wait_matching
 from helper.node import HelperNode
-
-from . import wire
-from .transport import Keys, Liveliness, declare_publisher, open_client, wait_matching
 
 __all__ = [
     "ATTACHMENT",
@@ -298,7 +296,7 @@ def _parse_uavs(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cosim.nodeproc",
+    ap = argparse.ArgumentParser(prog="python -m cosim.net",
                                  description="host uav-cosim agent or helper nodes")
     ap.add_argument("--connect", required=True, help="the hub's endpoint")
     ap.add_argument("--run-id", required=True)
@@ -317,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from .policy import Policy
+    from cosim.policy import Policy
 
     torch.set_num_threads(max(1, args.threads))
     policy = Policy.load(args.policy)
@@ -351,6 +349,3 @@ def main(argv: list[str] | None = None) -> int:
             r.close()
     return 0
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,7 +2,7 @@
 
 DESIGN.md: a result about methods is only meaningful where zeroing the messages changes
 control. Here every policy that fits the run's scenario flies the same held-out starts
-(:func:`cosim.evaluate.rollout`, perfect channel) with perfect, zero, frozen and shuffled
+(:func:`cosim.jobs.evaluate.rollout`, perfect channel) with perfect, zero, frozen and shuffled
 messages, beside the `none` method (no helper, no radio); the differences are paired over those
 starts. A run that swept `message.ablation` (co-simulated ablations over the emulated links)
 gets its own table (:func:`cosim_ablation_table`).
@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .figures import _ablations, _methods, _ordered, bootstrap_mean
+from cosim.jobs.figures import _ablations, _methods, _ordered, bootstrap_mean
 
 VALUE_EPISODES = 100  # held-out starts per (method, ablation)
 
 
 def _fits(scn, policy) -> str | None:
     """Why `policy` cannot fly `scn` (None when it can)."""
-    from .world import WorldParams
+    from cosim.plant.world import WorldParams
 
     params = WorldParams.from_config(scn.world)
     return policy.mismatch(params.num_uavs, params.obs_dim)
@@ -30,11 +30,11 @@ def _fits(scn, policy) -> str | None:
 
 def value_of_communication(scn, policies: dict, episodes: int = VALUE_EPISODES,
                            seed: int | None = None) -> dict:
-    """Each policy on the same `episodes` held-out starts (:func:`cosim.evaluate.rollout`,
+    """Each policy on the same `episodes` held-out starts (:func:`cosim.jobs.evaluate.rollout`,
     perfect channel) with perfect, zero, frozen and shuffled messages (`none`: perfect only,
     it has no message), the summaries with 95 % intervals, the paired differences of every
     ablation to perfect, and of every method's perfect run to `none` (when given)."""
-    from .evaluate import ABLATIONS, paired_differences, rollout, summary_with_intervals
+    from cosim.jobs.evaluate import ABLATIONS, paired_differences, rollout, summary_with_intervals
 
     out: dict = {"episodes": int(episodes), "methods": {}, "paired": {}, "vs_none": {}}
     perfect = {}
@@ -121,7 +121,7 @@ def cosim_ablation_table(ep: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
 def report_policies(scenario, methods: list[str], files: dict[str, Path]):
     """The policies of `methods` that fly `scenario`: the run's own files (`files`), else the
     shipped ones; and a note for every method left out, saying why."""
-    from . import policy as policy_mod
+    from cosim import policy as policy_mod
 
     shipped = policy_mod.shipped_methods(scenario.name)
     folder = policy_mod.shipped_scenario(scenario.name)

@@ -3,7 +3,7 @@
 Reads what `cosim run` writes (episodes.csv, messages.parquet per cell, results.parquet of a
 sweep), plus the training logs of the shipped policies (or a given training folder), and
 writes report.md, a self-contained report.html and PNG figures into DIR/report/
-(:mod:`cosim.figures` draws them):
+(:mod:`cosim.jobs.figures` draws them):
 - fig6_vs_<param>.png: travel time, collision risk, arrived fraction and communication energy
   versus the base-station power (and bandwidth when swept), one line per method (and message
   ablation, when the run swept `message.ablation`), 95% bands over seeds;
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .atomic import write_text_atomic
-from .figures import (  # noqa: F401  (re-exported: the report's public names)
+from cosim.atomic import write_text_atomic
+from cosim.jobs.figures import (  # noqa: F401  (re-exported: the report's public names)
     ABLATION_ORDER,
     METHOD_LABEL,
     METHOD_ORDER,
@@ -51,7 +51,7 @@ from .figures import (  # noqa: F401  (re-exported: the report's public names)
     fig_versus,
     seed_bands,
 )
-from .value import (  # noqa: F401
+from cosim.jobs.value import (  # noqa: F401
     VALUE_EPISODES,
     cosim_ablation_table,
     report_policies,
@@ -128,7 +128,7 @@ def trajectory_rollout(scn, policy, seed: int = 0) -> dict:
     halfway to the first arrival, when the UAVs still fly together."""
     import torch
 
-    from .world import World, WorldParams
+    from cosim.plant.world import World, WorldParams
 
     mode = scn.world.start.mode
     if mode != "crossing":
@@ -202,7 +202,7 @@ def _md_table(df: pd.DataFrame) -> str:
 
 # ---------------------------------------------------------------------------- the report
 def _table1_rows(table1: dict) -> pd.DataFrame:
-    from .table import QUANTITIES, _fmt_sci
+    from cosim.jobs.table import QUANTITIES, _fmt_sci
 
     rows = []
     for m in _ordered(table1):
@@ -224,7 +224,7 @@ def _value_md(value: dict | None, notes: list[str], cosim: pd.DataFrame | None) 
     if value is not None and value["methods"]:
         md += ["", "Each policy (the run's own files, else the shipped ones) flies the same "
                f"{value['episodes']} held-out starts "
-               "(`cosim.evaluate`, perfect channel, fixed control interval) with its messages "
+               "(`cosim.jobs.evaluate`, perfect channel, fixed control interval) with its messages "
                "(perfect), m = 0 (zero), the episode's first message held (frozen) and another "
                "UAV's message of the same round (shuffled); `none` has no helper and no radio. "
                "Intervals: 95 % bootstrap over episodes; Δ: paired over the same starts. "
@@ -386,9 +386,9 @@ def build_report(root: str | Path, training: str | Path | None = None,
     flew, else the shipped ones; `none` is added to the value section when it has a policy.
     `value_episodes` defaults to :data:`VALUE_EPISODES` with `rollouts`, else 0: a report
     without rollouts flies no policy at all."""
-    from . import policy as policy_mod
-    from . import scenario as scn_mod
-    from .table import table1
+    from cosim import policy as policy_mod
+    from cosim import scenario as scn_mod
+    from cosim.jobs.table import table1
 
     if value_episodes is None:
         value_episodes = VALUE_EPISODES if rollouts else 0

@@ -3,7 +3,7 @@
 Method styles are defined once here (`METHOD_ORDER`, `_label`, `_style`): the paper's four
 methods and `none`, the no-communication baseline. Intervals of proportions (collision risk,
 arrived fraction, stale fractions) are clipped to [0, 1] wherever a mean ± t·s band is drawn;
-bootstrap intervals (:mod:`cosim.evaluate`) stay there by construction.
+bootstrap intervals (:mod:`cosim.jobs.evaluate`) stay there by construction.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import matplotlib.ticker as mticker  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from .atomic import atomic_path  # noqa: E402
+from cosim.atomic import atomic_path  # noqa: E402
 
 METHOD_ORDER = ["isha3", "isha1", "mha3", "vanilla", "none"]
 METHOD_LABEL = {"vanilla": "Vanilla", "mha3": "MHA$_3$", "isha3": "ISHA$_3$", "isha1": "ISHA$_1$",

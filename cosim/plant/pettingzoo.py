@@ -1,4 +1,4 @@
-"""PettingZoo ``ParallelEnv`` adapter over the batched :class:`cosim.world.World` (E = 1).
+"""PettingZoo ``ParallelEnv`` adapter over the batched :class:`cosim.plant.world.World` (E = 1).
 
 Agents ``uav_0 .. uav_{N-1}``. Observation ``Box(4,)`` float32 (offset to the destination /
 area scale, unbounded because wind can push a UAV out of the region; velocity / max speed in
@@ -21,7 +21,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from agents.spaces import ACT_DIM, OBS_DIM
-from cosim.world import World, WorldParams
+from cosim.plant.world import World, WorldParams
 
 __all__ = ["UavParallelEnv"]
 

@@ -1,7 +1,7 @@
 """The co-simulation runtime: world + SimPy link emulator + nodes on a real transport.
 
-One :class:`Runtime` owns the plant (``cosim.world.World`` with E = 1), the link emulator
-(``cosim.linkemu``), the emulator's zenoh hub session, one agent node per UAV and one helper
+One :class:`Runtime` owns the plant (``cosim.plant.world.World`` with E = 1), the link emulator
+(``cosim.link.emulator``), the emulator's zenoh hub session, one agent node per UAV and one helper
 node. A control round k at simulation time t_k follows DESIGN.md's timing model exactly; only
 the UAVs still flying at t_k take part (landed UAVs are silent: no observation, no uplink, no
 downlink, no energy, and no phase waits for them):
@@ -44,7 +44,7 @@ wrong-shape, NaN, misaddressed or late message on any key is dropped, counted an
 
 Transports. ``transport="zenoh"`` (default): nodes in threads of this process, each with its
 own client session, or (``processes=True``) in separate OS processes (``python -m
-cosim.nodeproc``) that load the policy file themselves. ``transport="direct"``: the same node
+cosim.net.host``) that load the policy file themselves. ``transport="direct"``: the same node
 objects called directly, no zenoh (the benchmark's baseline; the physics are identical).
 """
 
@@ -70,9 +70,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from . import wire
-from .linkemu import HeldCopies, LinkEmulator, RadioChannel, Transfer, make_transfers
-from .nodeproc import (
+from cosim.link.emulator import HeldCopies, LinkEmulator, RadioChannel, Transfer, make_transfers
+from cosim.net import wire
+from cosim.net.host import (
     ATTACHMENT,
     NodeRunner,
     RunKeys,
@@ -83,9 +83,15 @@ from .nodeproc import (
     msg_shape_for,
     serve_many,
 )
-from .trace import TraceWriter
-from .transport import DEFAULT_LISTEN, Liveliness, declare_publisher, open_hub, wait_matching
-from .world import World, WorldParams
+from cosim.net.transport import (
+    DEFAULT_LISTEN,
+    Liveliness,
+    declare_publisher,
+    open_hub,
+    wait_matching,
+)
+from cosim.plant.world import World, WorldParams
+from cosim.trace.trace import TraceWriter
 
 __all__ = ["RuntimeOptions", "Runtime", "EpisodeResult", "RoundInfo", "episode_seed"]
 
@@ -472,7 +478,7 @@ class Runtime:
         else:
             self.log_dir = Path(opt.log_dir)
             self.log_dir.mkdir(parents=True, exist_ok=True)
-        base = [sys.executable, "-m", "cosim.nodeproc", "--connect", self.bus.endpoint,
+        base = [sys.executable, "-m", "cosim.net", "--connect", self.bus.endpoint,
                 "--run-id", self.run_id, "--policy", str(path), "--dtype", self.dtype,
                 "--lease-ms", str(opt.node_lease_ms), "--seed", str(self.scenario.seed),
                 "--ablation", self.ablation]

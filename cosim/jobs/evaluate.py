@@ -1,11 +1,11 @@
 """Perfect-channel evaluation of a trained policy (``cosim evaluate``), with message ablations.
 
-K episodes are flown as K environments of one batched :class:`~cosim.world.World`, with the
+K episodes are flown as K environments of one batched :class:`~cosim.plant.world.World`, with the
 fixed control interval ``control.training_interval_s`` and every message delivered at once
 (the co-simulated evaluation over emulated links is ``cosim run``). Actions are deterministic
 (the mode of each actor's Gaussian, squashed). Start configurations and wind come from a
 generator seeded with ``seed + EVAL_SEED_OFFSET``, a stream training never uses (training
-derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.train`, and selects its
+derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.jobs.train`, and selects its
 best checkpoint on ``seed + VALIDATION_SEED_OFFSET``), so the starts are held out: continuous
 random positions, neither trained on nor used for model selection.
 
@@ -34,9 +34,9 @@ from typing import Any
 
 import torch
 
-from .policy import Policy, load_shipped
-from .scenario import Scenario
-from .world import World, WorldParams, summarize
+from cosim.plant.world import World, WorldParams, summarize
+from cosim.policy import Policy, load_shipped
+from cosim.scenario import Scenario
 
 __all__ = ["EVAL_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "ABLATIONS", "evaluate",
            "evaluate_policy", "rollout", "summary_with_intervals", "paired_differences",

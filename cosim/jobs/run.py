@@ -27,13 +27,18 @@ from typing import Any
 
 import numpy as np
 
-from . import scenario as scn_mod
-from .atomic import write_csv_atomic, write_json_atomic, write_parquet_atomic, write_text_atomic
-from .policy import Policy, load_shipped, shipped_path
-from .provenance import command_line, git_revision, versions
-from .runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
-from .trace import LINK_FIELDS
-from .world import WorldParams
+from cosim import scenario as scn_mod
+from cosim.atomic import (
+    write_csv_atomic,
+    write_json_atomic,
+    write_parquet_atomic,
+    write_text_atomic,
+)
+from cosim.plant.world import WorldParams
+from cosim.policy import Policy, load_shipped, shipped_path
+from cosim.provenance import command_line, git_revision, versions
+from cosim.runtime.runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
+from cosim.trace.trace import LINK_FIELDS
 
 __all__ = ["run_command", "run_scenario", "episode_row", "write_outputs"]
 
@@ -296,7 +301,7 @@ def run_command(args) -> int:
     if args.out is None:
         args.out = str(Path("results") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     if scn.sweep and not args.no_sweep:
-        from .sweep import sweep_command
+        from cosim.jobs.sweep import sweep_command
 
         return sweep_command(args, scn, source)
     if args.only or args.resume:

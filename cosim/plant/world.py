@@ -9,7 +9,7 @@ air-relative velocity ``v`` (m/s); the control is a normalised acceleration
 UAV's next action takes effect. :meth:`World.step` takes per-UAV switching times inside the
 interval (causal timing: the co-simulation applies an action when the agent has computed it,
 after its downlink); until its switch a UAV holds its previous action. The world integrates an
-interval ``dt`` in ``ceil(dt / substep_s)`` equal sub-steps (see :mod:`agents.kinematics` for
+interval ``dt`` in ``ceil(dt / substep_s)`` equal sub-steps (see :mod:`cosim.plant.kinematics` for
 the integrator and the wind models), so a 1.0 s step is computed like ten 0.1 s steps. Wind
 is independent per UAV and axis and moves the UAV without changing its air-relative velocity.
 There is no boundary: a UAV can leave the region.
@@ -68,7 +68,8 @@ from typing import Any
 
 import torch
 
-from agents.kinematics import (
+from agents.spaces import ACT_DIM, OBS_DIM
+from cosim.plant.kinematics import (
     WIND_MODELS,
     action_to_accel,
     first_disc_entry,
@@ -78,7 +79,6 @@ from agents.kinematics import (
     ou_step,
     standard_uniform,
 )
-from agents.spaces import ACT_DIM, OBS_DIM
 
 __all__ = [
     "StartParams",
@@ -175,7 +175,7 @@ class StartParams:
 @dataclass(frozen=True)
 class WindParams:
     """Wind: ``none``, ``gaussian`` (white noise; ``std_mps`` is the std of the wind velocity
-    over 0.1 s windows, see :mod:`agents.kinematics`) or ``ou`` (Ornstein-Uhlenbeck, stationary
+    over 0.1 s windows, see :mod:`cosim.plant.kinematics`) or ``ou`` (Ornstein-Uhlenbeck, stationary
     std ``std_mps``, correlation time ``tau_s``). Independent per UAV and axis."""
 
     model: str = "gaussian"

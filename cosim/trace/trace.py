@@ -60,7 +60,7 @@ from mcap.reader import make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from .atomic import commit_temp, discard_temp, temp_path_for, to_jsonable
+from cosim.atomic import commit_temp, discard_temp, temp_path_for, to_jsonable
 
 __all__ = [
     "DROP_FIELDS",

@@ -1,6 +1,6 @@
 """Sweeps: expand a scenario's `sweep:` block into cells and run them, locally or on Ray.
 
-Every cell runs exactly like a single-configuration `cosim run` (see `cosim.run`), in a worker
+Every cell runs exactly like a single-configuration `cosim run` (see `cosim.jobs.run`), in a worker
 (a local process, or a Ray task on any machine of a cluster). A worker writes the cell's outputs
 in a private temporary folder and returns them as bytes, so the driver needs no shared
 filesystem; the driver then places them atomically in `DIR/cells/<cell id>/` (a folder rename).
@@ -28,9 +28,9 @@ from typing import Any
 
 import pandas as pd
 
-from . import scenario as scn_mod
-from .atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
-from .provenance import command_line, git_revision, versions
+from cosim import scenario as scn_mod
+from cosim.atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
+from cosim.provenance import command_line, git_revision, versions
 
 CELL_MARKER = "cell.json"
 
@@ -96,8 +96,8 @@ def run_cell_payload(payload: dict[str, Any], progress: Any = None) -> dict[str,
     `RuntimeOptions` fields. `progress` is a queue that receives the cell id once per finished
     episode, when given.
     """
-    from .run import run_scenario  # heavy imports (torch, zenoh) only in workers
-    from .runtime import RuntimeOptions
+    from cosim.jobs.run import run_scenario  # heavy imports (torch, zenoh) only in workers
+    from cosim.runtime.runtime import RuntimeOptions
 
     scn = scn_mod.Scenario.model_validate(payload["scenario"])
     work = Path(tempfile.mkdtemp(prefix="cosim-cell-"))
@@ -412,7 +412,7 @@ def sweep_command(args, scn: scn_mod.Scenario, source: str) -> int:
           f"{len(outcome.skipped)} already finished, {len(outcome.failed)} failed "
           f"in {outcome.wall_s:.0f} s -> {args.out}/results.parquet")
     if not args.no_report and outcome.results_path is not None:
-        from .report import build_report
+        from cosim.jobs.report import build_report
 
         md = build_report(args.out)
         print(f"cosim run: report -> {md} (and {md.with_suffix('.html').name})")

@@ -623,7 +623,7 @@ def measure_roundtrip(
     """
     import numpy as np
 
-    from cosim import wire
+    from cosim.net import wire
 
     keys = Keys(f"bench{threading.get_ident() % 100000}")
     x = np.linspace(-1.0, 1.0, n_floats, dtype=np.float32)

@@ -34,7 +34,7 @@ Outputs in DIR:
 
 Seeds: networks from ``seed``; starts and wind, warm-up/exploration actions, replay sampling
 and the learner's re-sampled actions from four generators derived from ``seed``. Evaluation
-(:mod:`cosim.evaluate`) draws its start configurations from a different stream.
+(:mod:`cosim.jobs.evaluate`) draws its start configurations from a different stream.
 """
 
 from __future__ import annotations
@@ -55,13 +55,12 @@ import torch
 from agents.replay import ReplayBuffer
 from agents.sac import SACConfig, SACLearner
 from agents.spaces import ACT_DIM
+from cosim.atomic import write_bytes_atomic, write_csv_atomic, write_json_atomic
+from cosim.plant.world import World, WorldParams
+from cosim.policy import Policy
+from cosim.provenance import command_line, git_revision, versions
+from cosim.scenario import Scenario, ScenarioError
 from helper.batched import StackedMessages
-
-from .atomic import write_bytes_atomic, write_csv_atomic, write_json_atomic
-from .policy import Policy
-from .provenance import command_line, git_revision, versions
-from .scenario import Scenario, ScenarioError
-from .world import World, WorldParams
 
 __all__ = ["train", "Trainer", "CHECKPOINT_FORMAT", "helper_options", "set_threads"]
 
@@ -385,7 +384,7 @@ class Trainer:
                         self.validation)
 
     def _validate(self, k: int) -> None:
-        from .evaluate import VALIDATION_SEED_OFFSET, evaluate_policy
+        from cosim.jobs.evaluate import VALIDATION_SEED_OFFSET, evaluate_policy
 
         res = evaluate_policy(self.scn, self.policy, episodes=k, seed=self.seed,
                               offset=VALIDATION_SEED_OFFSET)
@@ -610,7 +609,7 @@ def plot_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .atomic import atomic_path
+    from cosim.atomic import atomic_path
 
     ep = [r["episode"] for r in rows]
     win = max(1, min(50, len(rows) // 10))

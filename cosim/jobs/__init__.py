@@ -1,0 +1,1 @@
+"""What users run, as library functions: run, sweep, train, evaluate, report."""

@@ -1,0 +1,1 @@
+"""The radio: channel state and the SimPy link emulator (ages, energy, stale copies)."""

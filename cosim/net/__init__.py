@@ -1,0 +1,1 @@
+"""Bytes on the wire: codec, keys, zenoh sessions, the node host."""

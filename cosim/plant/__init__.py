@@ -1,0 +1,1 @@
+"""The UAV world: kinematics, wind, reset/step/observe, metrics, the PettingZoo adapter."""

@@ -1,0 +1,1 @@
+"""The orchestrator: lifecycle and one control round as named stages."""

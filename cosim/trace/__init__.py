@@ -1,0 +1,1 @@
+"""MCAP traces: schemas, Foxglove scenes, writer, reader."""
