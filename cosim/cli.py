@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.table import Table
 
 from cosim import scenario as scn_mod
+from helper.method import Method
 
 EXIT_USAGE = 2
 
@@ -154,11 +155,11 @@ def cmd_evaluate(args) -> int:
 
 
 def _check_method(method: str, scn: scn_mod.Scenario) -> str:
-    if not scn_mod.METHOD_PATTERN.match(method):
+    if not Method.is_name(method):
         raise UsageError(
             f"--method: must be none, vanilla, mhaK or ishaK (e.g. mha3), got {method!r}"
         )
-    if method.startswith("isha") and int(method[4:]) > scn.world.num_uavs - 1:
+    if Method.parse(method).agents_problem(scn.world.num_uavs) is not None:
         raise UsageError(
             f"--method: {method} needs K <= world.num_uavs - 1 = {scn.world.num_uavs - 1}"
         )

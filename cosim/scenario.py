@@ -12,7 +12,6 @@ import hashlib
 import itertools
 import json
 import math
-import re
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -27,7 +26,8 @@ from pydantic import (
     model_validator,
 )
 
-METHOD_PATTERN = re.compile(r"^(none|vanilla|mha[1-9][0-9]*|isha[1-9][0-9]*)$")
+from helper.method import Method
+
 SWEEP_SPECIAL_KEYS = ("method", "seed")
 
 
@@ -242,7 +242,7 @@ class Scenario(_Section):
     @field_validator("method")
     @classmethod
     def _known_method(cls, v: str):
-        if not METHOD_PATTERN.match(v):
+        if not Method.is_name(v):
             raise ValueError("must be none, vanilla, mhaK or ishaK with K >= 1")
         return v
 
@@ -250,7 +250,7 @@ class Scenario(_Section):
     def _consistent(self):
         w, r = self.world, self.radio
         n_other = w.num_uavs - 1
-        if self.method.startswith("isha") and int(self.method[4:]) > n_other:
+        if Method.parse(self.method).agents_problem(w.num_uavs) is not None:
             raise _keyed("method", self.method, f"ISHA needs K <= num_uavs - 1 = {n_other}")
         for axis, (lo, hi) in enumerate(zip((0.0, 0.0), w.area_m, strict=True)):
             if not lo <= w.destination_m[axis] <= hi:

@@ -19,12 +19,12 @@ is a handful of batched matrix products: there is no Python loop over agents, he
 from __future__ import annotations
 
 import math
-import re
 
 import torch
 from torch import nn
 
 from helper.attention import check_beta, isha_scores, key_mask, masked_softmax, normalize
+from helper.method import EMBED_DIM, SUB_DIM, Method
 
 __all__ = [
     "EMBED_DIM",
@@ -39,14 +39,9 @@ __all__ = [
     "HelperBank",
 ]
 
-EMBED_DIM = 63  # x^n, DESIGN.md "Models"
-SUB_DIM = 21  # ISHA sub-message size per iteration (paper: 63 x 21 output map)
 KINDS = ("policy", "q1", "q2", "v")  # one message module per SAC network kind
 
 _ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu}
-_NAME_RE = re.compile(r"(mha|isha)([1-9][0-9]*)")
-_ACCEPTED = ("'none', 'vanilla', 'mhaK' or 'ishaK' with K a positive integer "
-             "(e.g. 'mha3', 'isha1')")
 
 
 def _check_positive_int(value, what: str) -> int:
@@ -268,20 +263,6 @@ _OPTIONS = {
 }
 
 
-def _parse(name: str) -> tuple[str, int]:
-    """'none' -> ('none', 0); 'vanilla' -> ('vanilla', 0); 'MHA3' -> ('mha', 3);
-    'isha1' -> ('isha', 1)."""
-    if not isinstance(name, str):
-        raise ValueError(f"message function name must be a str ({_ACCEPTED}), got {name!r}")
-    key = name.strip().lower()
-    if key in ("vanilla", "none"):
-        return key, 0
-    match = _NAME_RE.fullmatch(key)
-    if match is None:
-        raise ValueError(f"unknown message function {name!r}: expected {_ACCEPTED}")
-    return match.group(1), int(match.group(2))
-
-
 def _check_options(kind: str, name: str, options: dict) -> None:
     unknown = sorted(set(options) - set(_OPTIONS[kind]))
     if unknown:
@@ -289,29 +270,24 @@ def _check_options(kind: str, name: str, options: dict) -> None:
         raise TypeError(f"unknown option(s) {unknown} for {name!r} (accepted: {allowed})")
 
 
-def _check_agents(kind: str, k: int, n_agents: int, name: str) -> None:
+def _check_agents(method: Method, n_agents: int) -> None:
     _check_positive_int(n_agents, "n_agents")
-    if kind == "none":
-        return
-    if n_agents < 2:
-        raise ValueError(f"{name!r} needs at least 2 agents, got n_agents={n_agents}")
-    if kind == "isha" and k > n_agents - 1:
-        raise ValueError(
-            f"{name!r} needs n_iter <= N - 1: ISHA with {k} iterations needs at least "
-            f"{k + 1} agents, got n_agents={n_agents}"
-        )
+    method.check_agents(n_agents)
 
 
-def build_message_fn(name: str, n_agents: int, embed_dim: int = EMBED_DIM, **options) -> nn.Module:
+def build_message_fn(
+    name: str | Method, n_agents: int, embed_dim: int = EMBED_DIM, **options
+) -> nn.Module:
     """Build one message module from its name ("none", "vanilla", "mhaK", "ishaK";
     case-insensitive).
 
     ``options`` go to the constructor: ``combine``/``beta`` for MHA, ``sub_dim``/``beta``/
     ``activation`` for ISHA, none for Vanilla.
     """
-    kind, k = _parse(name)
+    method = Method.parse(name)
+    kind, k = method.kind, method.k
     _check_options(kind, name, options)
-    _check_agents(kind, k, n_agents, name)
+    _check_agents(method, n_agents)
     if kind == "none":
         return NoMessage(n_agents, embed_dim)
     if kind == "vanilla":
@@ -321,23 +297,18 @@ def build_message_fn(name: str, n_agents: int, embed_dim: int = EMBED_DIM, **opt
     return ISHA(k, embed_dim, **options)
 
 
-def message_dim(name: str, n_agents: int, embed_dim: int = EMBED_DIM, **options) -> int:
+def message_dim(name: str | Method, n_agents: int, embed_dim: int = EMBED_DIM, **options) -> int:
     """Size of one agent's downlink message for ``name``, without building the module.
 
     ISHA's size depends on the ``sub_dim`` option (default 21); other options are accepted and
     ignored so that the same option dict can be passed here and to :func:`build_message_fn`.
     """
-    kind, k = _parse(name)
-    _check_options(kind, name, options)
-    _check_agents(kind, k, n_agents, name)
+    method = Method.parse(name)
+    _check_options(method.kind, name, options)
+    _check_agents(method, n_agents)
     _check_positive_int(embed_dim, "embed_dim")
-    if kind == "none":
-        return 0
-    if kind == "vanilla":
-        return (n_agents - 1) * embed_dim
-    if kind == "mha":
-        return embed_dim
-    return k * _check_positive_int(options.get("sub_dim", SUB_DIM), "sub_dim")
+    sub_dim = _check_positive_int(options.get("sub_dim", SUB_DIM), "sub_dim")
+    return method.message_dim(n_agents, embed_dim, sub_dim)
 
 
 class HelperBank(nn.Module):

@@ -9,7 +9,6 @@ bootstrap intervals (:mod:`cosim.jobs.evaluate`) stay there by construction.
 from __future__ import annotations
 
 import math
-import re
 from pathlib import Path
 
 import matplotlib
@@ -21,6 +20,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from cosim.atomic import atomic_path  # noqa: E402
+from helper.method import Method  # noqa: E402
 
 METHOD_ORDER = ["isha3", "isha1", "mha3", "vanilla", "none"]
 METHOD_LABEL = {"vanilla": "Vanilla", "mha3": "MHA$_3$", "isha3": "ISHA$_3$", "isha1": "ISHA$_1$",
@@ -44,10 +44,9 @@ SWEEP_AXES = {  # episode column -> (axis label, scenario key)
 
 
 def _label(method: str) -> str:
-    m = re.fullmatch(r"(mha|isha)(\d+)", method)
     if method in METHOD_LABEL:
         return METHOD_LABEL[method]
-    return f"{m.group(1).upper()}$_{{{m.group(2)}}}$" if m else method
+    return Method.parse(method).tex_label if Method.is_name(method) else method
 
 
 def _style(method: str) -> dict:
@@ -354,7 +353,7 @@ def fig_attention(rollouts: dict, path: Path) -> Path | None:
         ax.set_xticks(range(scores.shape[1]), [f"UAV {m + 1}" for m in range(scores.shape[1])],
                       rotation=45 if scores.shape[1] > 4 else 0, ha="right"
                       if scores.shape[1] > 4 else "center")
-        kind = "head" if method.startswith("mha") else "iteration"
+        kind = Method.parse(method).score_axis
         ax.set_yticks(range(scores.shape[0]), [f"{kind} {h + 1}" for h in range(scores.shape[0])])
         for (h, m), v in np.ndenumerate(scores):
             ax.text(m, h, f"{v:.2f}", ha="center", va="center",

@@ -27,6 +27,7 @@ import torch
 import helper
 from agents.networks import SACAgents
 from agents.spaces import EMBED_DIM, FLOAT_BITS
+from helper.method import Method
 
 DEFAULT_METHODS: tuple[str, ...] = ("vanilla", "mha3", "isha3", "isha1")
 PAPER_NUM_UAVS = 4
@@ -42,7 +43,6 @@ _LABELS = {
     "agent_bits_per_round": "UL bits",
     "helper_bits_per_round": "DL bits",
 }
-_DISPLAY = {"vanilla": "Vanilla", "none": "none"}
 NO_PAPER = "\u2014"  # the paper column of a method the paper does not report
 
 PAPER_TABLE1: dict[str, dict[str, float]] = {
@@ -79,7 +79,7 @@ def _normalize_method(name: Any) -> str:
         raise ValueError(
             f"method must be a string such as 'vanilla', 'mha3', 'isha1'; got {name!r}"
         )
-    return name.strip().lower()
+    return Method.parse(name).name
 
 
 def _rel_diff(ours: int, paper: float) -> float | None:
@@ -122,12 +122,13 @@ def table1(
     rows: dict[str, dict[str, Any]] = {}
     for name in names:
         msg_dim, agent_params, helper_params = _build(name, num_uavs)
+        # no helper (the none method) means no radio: no uplink either
+        ul_bits, dl_bits = Method.parse(name).bits_per_round(num_uavs, FLOAT_BITS, EMBED_DIM)
         row: dict[str, Any] = {
             "agent_params": int(agent_params),
             "helper_params": int(helper_params),
-            # no helper (|m| = 0: the none method) means no radio: no uplink either
-            "agent_bits_per_round": int(num_uavs * EMBED_DIM * FLOAT_BITS) if msg_dim else 0,
-            "helper_bits_per_round": int(num_uavs * msg_dim * FLOAT_BITS),
+            "agent_bits_per_round": int(ul_bits),
+            "helper_bits_per_round": int(dl_bits),
             "message_dim": int(msg_dim),
         }
         paper = PAPER_TABLE1.get(name) if num_uavs == PAPER_NUM_UAVS else None
@@ -139,12 +140,7 @@ def table1(
 
 
 def _display_name(method: str) -> str:
-    if method in _DISPLAY:
-        return _DISPLAY[method]
-    for prefix, label in (("mha", "MHA"), ("isha", "ISHA")):
-        if method.startswith(prefix):
-            return f"{label}_{method[len(prefix) :]}"
-    return method
+    return Method.parse(method).label
 
 
 def _fmt_sci(value: float) -> str:

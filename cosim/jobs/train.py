@@ -61,6 +61,7 @@ from cosim.policy import Policy
 from cosim.provenance import command_line, git_revision, versions
 from cosim.scenario import Scenario, ScenarioError
 from helper.batched import StackedMessages
+from helper.method import Method
 
 __all__ = ["train", "Trainer", "CHECKPOINT_FORMAT", "helper_options", "set_threads"]
 
@@ -181,7 +182,7 @@ class Trainer:
         self.dt = float(scn.control.training_interval_s)
         self.world_params = WorldParams.from_config(scn.world)
         n = self.world_params.num_uavs
-        if method.startswith("isha") and int(method[4:]) > n - 1:
+        if Method.parse(method).agents_problem(n) is not None:
             raise ValueError(f"method: {method} needs K <= num_uavs - 1 = {n - 1}")
         self.config = _sac_config(scn)
         self.policy = Policy.fresh(method, n, seed=self.seed, obs_dim=self.world_params.obs_dim,
