@@ -59,16 +59,9 @@ from typing import Any, Protocol
 import torch
 from torch import Tensor, nn
 
-from agents.networks import (
-    AgentNetwork,
-    SACAgents,
-    StackedLinear,
-    StackedMLP,
-    bound_log_std,
-    squashed_gaussian,
-    stacked_affine,
-)
+from agents.networks import AgentNetwork, SACAgents, bound_log_std, squashed_gaussian
 from agents.replay import Batch
+from agents.stacked import StackedLinear, StackedMLP, stacked_affine
 
 __all__ = ["MessageFn", "SACConfig", "SACLearner", "fused_mlp", "adam"]
 

@@ -21,13 +21,18 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import torch
 
-from agents.networks import KINDS, LoopAgents, SACAgents
+from agents.networks import KINDS, SACAgents
 from agents.spaces import ACT_DIM, OBS_DIM
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from reference_agents import LoopAgents  # noqa: E402  (the test suite's loop reference)
 
 MSG_DIM = 63  # MHA_3 / ISHA_3 message size
 

@@ -1,7 +1,7 @@
 """The method grammar ``none | vanilla | mhaK | ishaK``, parsed once into a :class:`Method`.
 
 Everything that depends on the method name -- its message size and wire shape for N agents, the
-bits it puts on the air per round, its display label, the helper modules it builds -- is a
+bits it puts on the air per round, its display label -- is a
 property of this value, so that no other module parses the name again.
 """
 
@@ -125,9 +125,3 @@ class Method:
             return 0, 0
         dl = n_agents * self.message_dim(n_agents, embed_dim, sub_dim) * float_bits
         return n_agents * embed_dim * float_bits, dl
-
-    def build(self, n_agents: int, embed_dim: int = EMBED_DIM, **options):
-        """The helper's message module for this method (see helper.messages)."""
-        from helper.messages import build_message_fn  # messages imports this module
-
-        return build_message_fn(self, n_agents, embed_dim, **options)

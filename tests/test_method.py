@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from helper.messages import build_message_fn
 from helper.method import Method
 
 NAMES = ["none", "vanilla", "mha1", "mha3", "isha1", "isha3"]
@@ -41,7 +42,7 @@ def test_isha_needs_k_below_n():
 def test_message_dim_is_what_the_built_module_outputs(name, n):
     """The size the wire and the Table use is the width the real module produces."""
     method = Method.parse(name)
-    fn = method.build(n)
+    fn = build_message_fn(method, n)
     x = torch.randn(2, n, 63)
     m, _ = fn(x)
     assert m.shape == (2, n, method.message_dim(n))

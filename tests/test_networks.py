@@ -8,18 +8,12 @@ import math
 
 import pytest
 import torch
+from reference_agents import LoopAgents
 from torch import nn
 
-from agents.networks import (
-    KINDS,
-    LoopAgents,
-    SACAgents,
-    StackedLinear,
-    StackedMLP,
-    squashed_gaussian,
-    tanh_log_det,
-)
+from agents.networks import KINDS, SACAgents, squashed_gaussian, tanh_log_det
 from agents.spaces import ACT_DIM, EMBED_DIM, OBS_DIM
+from agents.stacked import StackedLinear, StackedMLP
 
 BATCHES = [(), (5,), (2, 3)]
 
