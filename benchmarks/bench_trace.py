@@ -10,7 +10,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from cosim.trace.trace import TraceWriter, read_trace
+from cosim.trace.reader import read_trace
+from cosim.trace.writer import TraceWriter
 
 
 def make_record(k: int) -> dict:

@@ -11,7 +11,7 @@ import pytest
 from cosim import scenario as S
 from cosim.cli import main
 from cosim.policy import Policy
-from cosim.trace.trace import read_metadata, read_trace
+from cosim.trace.reader import read_metadata, read_trace
 
 SMOKE = str(S.builtin_path("smoke"))
 METRICS = ["travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",

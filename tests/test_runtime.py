@@ -27,7 +27,7 @@ from cosim.net.transport import (
 )
 from cosim.policy import Policy
 from cosim.runtime.runtime import Runtime, RuntimeOptions
-from cosim.trace.trace import read_trace
+from cosim.trace.reader import read_trace
 
 SMOKE = S.builtin_path("smoke")
 

@@ -11,15 +11,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from cosim.trace.trace import (
-    LINK_FIELDS,
-    METADATA_NAME,
-    TOPICS,
-    TraceWriter,
-    link_records_frame,
-    read_metadata,
-    read_trace,
-)
+from cosim.trace.reader import link_records_frame, read_metadata, read_trace
+from cosim.trace.schemas import LINK_FIELDS, METADATA_NAME, TOPICS
+from cosim.trace.writer import TraceWriter
 
 
 def link_record(**over):

@@ -38,7 +38,7 @@ from cosim.plant.world import WorldParams
 from cosim.policy import Policy, load_shipped, shipped_path
 from cosim.provenance import command_line, git_revision, versions
 from cosim.runtime.runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
-from cosim.trace.trace import LINK_FIELDS
+from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
 
 __all__ = ["run_command", "run_scenario", "episode_row", "write_outputs"]
 
@@ -142,7 +142,7 @@ def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict) 
     write_csv_atomic(pd.DataFrame(rows, columns=list(EPISODE_COLUMNS)), out / "episodes.csv")
     msg_rows = [{**rec, "episode": r.index} for r in results for rec in r.records]
     frame = pd.DataFrame(msg_rows, columns=[*LINK_FIELDS, "episode"])
-    for c in ("t_deliver_s", "pathloss_db", "snr_db", "age_s", "wall_transport_s", "switch_s"):
+    for c in LINK_NULLABLE_FLOAT_FIELDS:
         frame[c] = pd.to_numeric(frame[c], errors="coerce").astype("float64")
     write_parquet_atomic(frame, out / "messages.parquet", index=False)
     energy = [row for r in results for row in _energy_rows(r)]

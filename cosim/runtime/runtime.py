@@ -91,7 +91,7 @@ from cosim.net.transport import (
     wait_matching,
 )
 from cosim.plant.world import World, WorldParams
-from cosim.trace.trace import TraceWriter
+from cosim.trace.writer import TraceWriter
 
 __all__ = ["RuntimeOptions", "Runtime", "EpisodeResult", "RoundInfo", "episode_seed"]
 

@@ -1,0 +1,308 @@
+"""Trace topics, their JSON Schemas and field lists, and the field converters.
+
+The ``/link`` record (:data:`LINK_FIELDS`, in order) is defined here once: the writer checks
+records against it, the reader types its columns from it, and ``cosim run`` writes its
+``messages.parquet`` columns from it. See :mod:`cosim.trace` for the file format.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+__all__ = [
+    "CHANNEL_SCHEMAS",
+    "DROP_FIELDS",
+    "LINK_FIELDS",
+    "LINK_NULLABLE_FLOAT_FIELDS",
+    "METADATA_NAME",
+    "ROUND_FIELDS",
+    "TOPICS",
+    "TRACE_FORMAT",
+]
+
+METADATA_NAME = "uav-cosim"
+TRACE_FORMAT = "uav-cosim-trace/1"
+FRAME_ID = "world"
+
+TOPIC_LINK = "/link"
+TOPIC_ROUND = "/round"
+TOPIC_POSES = "/uav/poses"
+TOPIC_STATE = "/uav/state"
+TOPIC_ATTENTION = "/helper/attention"
+TOPIC_DROPS = "/drops"
+TOPICS = (TOPIC_LINK, TOPIC_ROUND, TOPIC_POSES, TOPIC_STATE, TOPIC_ATTENTION, TOPIC_DROPS)
+
+_SCHEMA_URI = "https://json-schema.org/draft/2020-12/schema"
+_NULLABLE_NOTE = ("Nullable numbers are declared 'number' because Foxglove's JSON-Schema reader "
+                  "rejects type unions; null means missing or not finite.")
+
+# ------------------------------------------------------------------------------------------
+# field conversion (validation + normalisation to plain JSON types)
+
+
+def to_float(v: Any, key: str) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, (str, bytes)) or v is True or v is False:
+        raise TypeError(f"field {key!r} must be a number, got {v!r}")
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise TypeError(f"field {key!r} must be a number, got {v!r}") from None
+    return x if math.isfinite(x) else None
+
+
+def to_int(v: Any, key: str) -> int:
+    if v is True or v is False:
+        raise TypeError(f"field {key!r} must be an integer, got {v!r}")
+    try:
+        return operator.index(v)
+    except TypeError:
+        if isinstance(v, float) and v.is_integer():
+            return int(v)
+        raise TypeError(f"field {key!r} must be an integer, got {v!r}") from None
+
+
+def to_bool(v: Any, key: str) -> bool:
+    if v is True or v is False:
+        return v
+    if type(v).__module__ == "numpy" and getattr(v, "dtype", None) is not None \
+            and v.dtype.kind == "b":
+        return bool(v)
+    if isinstance(v, int) and v in (0, 1):
+        return bool(v)
+    raise TypeError(f"field {key!r} must be a bool, got {v!r}")
+
+
+def to_direction(v: Any, key: str) -> str:
+    if v == "ul" or v == "dl":
+        return str(v)
+    raise ValueError(f"field {key!r} must be 'ul' or 'dl', got {v!r}")
+
+
+def to_str(v: Any, key: str) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (bytes, bytearray)):
+        return bytes(v).decode("utf-8", errors="replace")
+    raise TypeError(f"field {key!r} must be a string, got {v!r}")
+
+
+def scalar_extra(v: Any, key: str) -> Any:
+    """Extra fields on /round and /drops: numbers (non-finite -> null), bools, strings, null."""
+    if v is None or isinstance(v, (bool, str)):
+        return v
+    if isinstance(v, int):
+        return int(v)
+    if type(v).__module__ == "numpy" and getattr(v, "dtype", None) is not None:
+        if v.dtype.kind == "b":
+            return bool(v)
+        if v.dtype.kind in "iu":
+            return int(v)
+    return to_float(v, key)
+
+
+_NUM = {"type": "number"}
+_INT = {"type": "integer"}
+_BOOL = {"type": "boolean"}
+_STR = {"type": "string"}
+
+
+def _d(base: dict, text: str) -> dict:
+    return {**base, "description": text}
+
+
+#: /link record fields, in order: name -> (converter, JSON-Schema property)
+_LINK_SPEC: dict[str, tuple[Any, dict]] = {
+    "round": (to_int, _d(_INT, "control round index k")),
+    "direction": (to_direction, {"type": "string", "enum": ["ul", "dl"],
+                                  "description": "ul: UAV -> helper, dl: helper -> UAV"}),
+    "uav": (to_int, _d(_INT, "UAV index n")),
+    "t_send_s": (to_float, _d(_NUM, "simulation time the transfer started [s]")),
+    "t_deliver_s": (to_float, _d(_NUM, "simulation time of delivery [s]; null when aborted")),
+    "airtime_s": (to_float, _d(_NUM, "time on air [s] (up to the cap when aborted)")),
+    "payload_bits": (to_int, _d(_INT, "payload bits (what the paper counts)")),
+    "header_bits": (to_int, _d(_INT, "wire header bits")),
+    "timed_bits": (to_int, _d(_INT, "bits the emulator timed")),
+    "rate_bps": (to_float, _d(_NUM, "Shannon rate used [bit/s]")),
+    "pathloss_db": (to_float, _d(_NUM, "path loss [dB]")),
+    "snr_db": (to_float, _d(_NUM, "SNR [dB]")),
+    "los": (to_bool, _d(_BOOL, "line of sight for this transfer")),
+    "tx_power_dbm": (to_float, _d(_NUM, "transmit power [dBm]")),
+    "max_delay_s": (to_float, _d(_NUM, "delay cap T_max for this direction [s]")),
+    "delivered": (to_bool, _d(_BOOL, "false when aborted at the cap")),
+    "age_s": (to_float, _d(_NUM, "age of the information the receiver uses after this "
+                                  "transfer [s]; null if it never had any")),
+    "wall_transport_s": (to_float, _d(_NUM, "measured zenoh transit, wall clock [s]; null "
+                                             "if none")),
+    "switch_s": (to_float, _d(_NUM, "dl: seconds after the round start t_k at which the UAV's "
+                                     "new action takes effect (t_deliver_s - t_k, or the DL "
+                                     "phase end - t_k when aborted); null on ul")),
+}
+LINK_FIELDS: tuple[str, ...] = tuple(_LINK_SPEC)
+LINK_CONVERTERS = tuple((k, conv) for k, (conv, _) in _LINK_SPEC.items())
+
+_ROUND_SPEC: dict[str, tuple[Any, dict]] = {
+    "round": (to_int, _d(_INT, "control round index k")),
+    "t_s": (to_float, _d(_NUM, "simulation time at the start of the round [s]")),
+    "ul_phase_s": (to_float, _d(_NUM, "uplink phase duration [s]")),
+    "dl_phase_s": (to_float, _d(_NUM, "downlink phase duration [s]")),
+    "interval_s": (to_float, _d(_NUM, "control interval max(T_min, UL + DL) [s]")),
+}
+ROUND_FIELDS: tuple[str, ...] = tuple(_ROUND_SPEC)
+ROUND_CONVERTERS = tuple((k, conv) for k, (conv, _) in _ROUND_SPEC.items())
+
+_DROP_SPEC: dict[str, tuple[Any, dict]] = {
+    "t_s": (to_float, _d(_NUM, "simulation time the message was dropped [s]")),
+    "key": (to_str, _d(_STR, "zenoh key expression it arrived on")),
+    "reason": (to_str, _d(_STR, "why it was dropped")),
+    "bytes": (to_int, _d(_INT, "size of the dropped message [bytes]")),
+}
+DROP_FIELDS: tuple[str, ...] = tuple(_DROP_SPEC)
+DROP_CONVERTERS = tuple((k, conv) for k, (conv, _) in _DROP_SPEC.items())
+
+
+def _object_schema(title: str, description: str, spec: Mapping[str, tuple[Any, dict]], *,
+                   additional: Any = False, extra_props: Mapping[str, dict] | None = None,
+                   pattern_props: Mapping[str, dict] | None = None,
+                   extra_required: Iterable[str] = ()) -> dict:
+    props = {k: prop for k, (_, prop) in spec.items()}
+    props.update(extra_props or {})
+    schema: dict[str, Any] = {
+        "$schema": _SCHEMA_URI,
+        "$comment": _NULLABLE_NOTE,
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": props,
+        "required": [*spec, *extra_required],
+        "additionalProperties": additional,
+    }
+    if pattern_props:
+        schema["patternProperties"] = dict(pattern_props)
+    return schema
+
+
+def _nested_number_array(depth: int, description: str) -> dict:
+    node: dict[str, Any] = {"type": "number"}
+    for _ in range(depth):
+        node = {"type": "array", "items": node}
+    node["description"] = description
+    return node
+
+
+def _exact(*names: str) -> str:
+    return "^(" + "|".join(names) + ")$"
+
+
+LINK_SCHEMA = _object_schema("uav_cosim.Link", "One UL or DL transfer.", _LINK_SPEC)
+ROUND_SCHEMA = _object_schema(
+    "uav_cosim.Round", "One control round; extra numeric fields may follow.", _ROUND_SPEC,
+    additional={"type": "number"})
+DROP_SCHEMA = _object_schema(
+    "uav_cosim.Drop", "A dropped or malformed wire message.", _DROP_SPEC,
+    additional={"type": ["number", "string", "boolean", "null"]})
+STATE_SCHEMA = _object_schema(
+    "uav_cosim.UavState", "UAV kinematic state at t_s.",
+    {"t_s": (None, _d(_NUM, "simulation time [s]"))},
+    extra_props={"arrived": {"type": "array", "items": _BOOL,
+                             "description": "per UAV: has reached its destination"}},
+    pattern_props={
+        _exact("positions"): _nested_number_array(2, "[[x, y, z], ...] per UAV [m]"),
+        _exact("velocities"): _nested_number_array(2, "[[vx, vy(, vz)], ...] per UAV [m/s]"),
+    },
+    extra_required=("positions", "velocities", "arrived"))
+ATTENTION_SCHEMA = _object_schema(
+    "uav_cosim.Attention", "Helper attention scores for one round.",
+    {"round": (None, _d(_INT, "control round index k")),
+     "t_s": (None, _d(_NUM, "simulation time [s]")),
+     "method": (None, _d(_STR, "message function, e.g. MHA_3 or ISHA_3"))},
+    extra_props={"n_agents": _d(_INT, "N"), "n_heads": _d(_INT, "H (heads or iterations)")},
+    pattern_props={_exact("scores"): _nested_number_array(
+        3, "scores[n][h][j]: weight agent n puts on agent j in head/iteration h; null "
+           "where not finite")},
+    extra_required=("scores",))
+
+
+def _xyz_schema() -> dict:
+    return {"type": "object", "properties": {"x": _NUM, "y": _NUM, "z": _NUM}}
+
+
+def _scene_update_schema() -> dict:
+    time = {"type": "object", "properties": {"sec": _INT, "nsec": _INT}}
+    vec3 = _xyz_schema()
+    quat = {"type": "object", "properties": {"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM}}
+    pose = {"type": "object", "properties": {"position": vec3, "orientation": quat}}
+    color = {"type": "object", "properties": {"r": _NUM, "g": _NUM, "b": _NUM, "a": _NUM}}
+
+    def arr(item: dict) -> dict:
+        return {"type": "array", "items": item}
+
+    def obj(**props: dict) -> dict:
+        return {"type": "object", "properties": props}
+
+    arrow = obj(pose=pose, shaft_length=_NUM, shaft_diameter=_NUM, head_length=_NUM,
+                head_diameter=_NUM, color=color)
+    cube = obj(pose=pose, size=vec3, color=color)
+    sphere = obj(pose=pose, size=vec3, color=color)
+    cylinder = obj(pose=pose, size=vec3, bottom_scale=_NUM, top_scale=_NUM, color=color)
+    line = obj(type=_d(_INT, "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"), pose=pose,
+               thickness=_NUM, scale_invariant=_BOOL, points=arr(vec3), color=color,
+               colors=arr(color), indices=arr(_INT))
+    triangles = obj(pose=pose, points=arr(vec3), color=color, colors=arr(color),
+                    indices=arr(_INT))
+    text = obj(pose=pose, billboard=_BOOL, font_size=_NUM, scale_invariant=_BOOL, color=color,
+               text=_STR)
+    model = obj(pose=pose, scale=vec3, color=color, override_color=_BOOL, url=_STR,
+                media_type=_STR, data=_d(_STR, "base64") | {"contentEncoding": "base64"})
+    entity = obj(timestamp=time, frame_id=_STR, id=_STR, lifetime=time, frame_locked=_BOOL,
+                 metadata=arr(obj(key=_STR, value=_STR)), arrows=arr(arrow), cubes=arr(cube),
+                 spheres=arr(sphere), cylinders=arr(cylinder), lines=arr(line),
+                 triangles=arr(triangles), texts=arr(text), models=arr(model))
+    deletion = obj(timestamp=time, type=_d(_INT, "0 MATCHING_ID, 1 ALL"), id=_STR)
+    return {
+        "$schema": _SCHEMA_URI,
+        "title": "foxglove.SceneUpdate",
+        "description": "An update to the entities displayed in a 3D scene (subset written by "
+                       "uav-cosim; enums as integers).",
+        "type": "object",
+        "properties": {"deletions": arr(deletion), "entities": arr(entity)},
+    }
+
+
+SCENE_UPDATE_SCHEMA = _scene_update_schema()
+
+#: topic -> (schema name, schema)
+CHANNEL_SCHEMAS: dict[str, tuple[str, dict]] = {
+    TOPIC_LINK: ("uav_cosim.Link", LINK_SCHEMA),
+    TOPIC_ROUND: ("uav_cosim.Round", ROUND_SCHEMA),
+    TOPIC_POSES: ("foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA),
+    TOPIC_STATE: ("uav_cosim.UavState", STATE_SCHEMA),
+    TOPIC_ATTENTION: ("uav_cosim.Attention", ATTENTION_SCHEMA),
+    TOPIC_DROPS: ("uav_cosim.Drop", DROP_SCHEMA),
+}
+
+
+#: /link fields that are null for some transfers (an aborted one, no transit measured, the UL
+#: switch, a non-finite path loss): the float columns a table of records must coerce, because
+#: a column of Python floats with a None in it is not float64 on its own
+LINK_NULLABLE_FLOAT_FIELDS: tuple[str, ...] = (
+    "t_deliver_s", "pathloss_db", "snr_db", "age_s", "wall_transport_s", "switch_s")
+LINK_FLOAT_FIELDS: tuple[str, ...] = tuple(k for k, (c, _) in _LINK_SPEC.items() if c is to_float)
+LINK_INT_FIELDS: tuple[str, ...] = tuple(k for k, (c, _) in _LINK_SPEC.items() if c is to_int)
+LINK_BOOL_FIELDS: tuple[str, ...] = tuple(k for k, (c, _) in _LINK_SPEC.items() if c is to_bool)
+
+
+def finite_list(arr) -> list:
+    """ndarray -> nested list with non-finite entries as None."""
+    import numpy as np
+
+    arr = np.asarray(arr, dtype=float)
+    if np.isfinite(arr).all():
+        return arr.tolist()
+    obj = arr.astype(object)
+    obj[~np.isfinite(arr)] = None
+    return obj.tolist()

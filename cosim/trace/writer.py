@@ -1,0 +1,345 @@
+"""The trace writer: :class:`TraceWriter` writes one uav-cosim trace (an MCAP file) atomically.
+
+See :mod:`cosim.trace` for the channels, the time base, nulls and what an interrupt leaves.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import threading
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from mcap import writer as _mcap_writer
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from cosim.atomic import commit_temp, discard_temp, temp_path_for, to_jsonable
+from cosim.trace.scene import SceneStyle, as_rows, point, scene_update
+from cosim.trace.schemas import (
+    CHANNEL_SCHEMAS,
+    DROP_CONVERTERS,
+    LINK_CONVERTERS,
+    LINK_FIELDS,
+    METADATA_NAME,
+    ROUND_CONVERTERS,
+    TOPIC_ATTENTION,
+    TOPIC_DROPS,
+    TOPIC_LINK,
+    TOPIC_POSES,
+    TOPIC_ROUND,
+    TOPIC_STATE,
+    TOPICS,
+    TRACE_FORMAT,
+    finite_list,
+    scalar_extra,
+    to_int,
+    to_str,
+)
+
+__all__ = ["TraceWriter", "best_compression"]
+
+_LINK_KEYSET = frozenset(LINK_FIELDS)
+_encode = json.JSONEncoder(separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode
+
+
+def _ns(t_s: Any, what: str = "t_s") -> int:
+    t = float(t_s)
+    if not math.isfinite(t) or t < 0.0:
+        raise ValueError(f"{what} must be a finite, non-negative simulation time, got {t_s!r}")
+    return int(round(t * 1e9))
+
+
+def best_compression() -> CompressionType:
+    """zstd if the installed mcap can write it, else lz4, else none (no extra packages)."""
+    if getattr(_mcap_writer, "zstandard", None) is not None:
+        return CompressionType.ZSTD
+    if getattr(_mcap_writer, "lz4", None) is not None:
+        return CompressionType.LZ4
+    return CompressionType.NONE
+
+
+_COMPRESSION_NAMES = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                      "none": CompressionType.NONE}
+
+
+def _metadata_str(v: Any) -> str:
+    if isinstance(v, str):
+        return v
+    return json.dumps(to_jsonable(v), separators=(",", ":"), default=str)
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Hold off Ctrl-C while the trace is being finished (main thread only); re-raise after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hits: list[int] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, frame: hits.append(signum))
+    except (ValueError, OSError):  # not allowed here (embedded interpreter, ...)
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT,
+                      previous if previous is not None else signal.default_int_handler)
+        if hits:
+            raise KeyboardInterrupt
+
+
+# ------------------------------------------------------------------------------------------
+# writer
+
+
+def _required(record: Mapping[str, Any], converters) -> dict[str, Any]:
+    """The required fields of a record, converted; a missing one raises KeyError(<name>)."""
+    msg = {}
+    for key, conv in converters:
+        try:
+            v = record[key]
+        except KeyError:
+            raise KeyError(key) from None
+        msg[key] = conv(v, key)
+    return msg
+
+
+class TraceWriter:
+    """Write a uav-cosim trace to ``path`` (an ``.mcap`` file), atomically.
+
+    Use it as a context manager; the file appears at ``path`` when the block ends, also when
+    the block raises (then with ``interrupted: "true"`` in the metadata)::
+
+        with TraceWriter("runs/x/trace.mcap", metadata={"method": "ISHA_3"}) as tw:
+            tw.round({...}); tw.link({...}); tw.poses(t, pos, vel, arrived, bs, dest)
+
+    ``metadata`` values are stored as strings (non-strings as compact JSON) in the MCAP
+    metadata record ``"uav-cosim"``, which is written when the trace is closed together with
+    ``interrupted``, ``error`` (if any), ``time_base``, ``trace_format`` and
+    ``message_counts``; :meth:`set_metadata` adds keys until then.
+
+    ``compression``: ``"auto"`` (zstd, else lz4, else none -- what the installed mcap can
+    write), ``"zstd"``, ``"lz4"`` or ``"none"``. ``marker_size_m`` is the UAV sphere diameter
+    in the 3D view, ``arrow_seconds`` scales velocity arrows (length = speed x seconds),
+    ``arrival_radius_m`` (optional) sizes the destination sphere.
+
+    Methods are thread-safe (one lock); times must be finite and non-negative.
+    """
+
+    _RESERVED = frozenset({"interrupted", "error", "time_base", "trace_format",
+                           "message_counts"})
+
+    def __init__(self, path: str | os.PathLike[str], *, metadata: Mapping[str, Any] | None = None,
+                 compression: str = "auto", chunk_size: int = 1024 * 1024,
+                 marker_size_m: float = 20.0, arrow_seconds: float = 5.0,
+                 arrival_radius_m: float | None = None) -> None:
+        self.path = Path(path)
+        self._metadata: dict[str, str] = {}
+        self.set_metadata(**dict(metadata or {}))
+        if compression == "auto":
+            self.compression = best_compression()
+        else:
+            try:
+                self.compression = _COMPRESSION_NAMES[compression]
+            except KeyError:
+                raise ValueError(f"compression must be auto, zstd, lz4 or none, "
+                                 f"got {compression!r}") from None
+        self.marker_size_m = float(marker_size_m)
+        self.arrow_seconds = float(arrow_seconds)
+        self.arrival_radius_m = None if arrival_radius_m is None else float(arrival_radius_m)
+        self._lock = threading.Lock()
+        self._closed = False
+        self._counts: dict[str, int] = {t: 0 for t in TOPICS}
+        self._tmp = temp_path_for(self.path)
+        self._fh = open(self._tmp, "wb")
+        try:
+            # mcap 1.6: pass an open binary file; a str path is opened by the Writer, but a
+            # pathlib.Path would be mistaken for a stream. finish() does not close our handle.
+            self._writer = Writer(self._fh, chunk_size=chunk_size, compression=self.compression)
+            self._writer.start(profile="", library=f"uav-cosim ({_mcap_writer.LIBRARY_IDENTIFIER})")
+            self._channels: dict[str, int] = {}
+            for topic, (name, schema) in CHANNEL_SCHEMAS.items():
+                sid = self._writer.register_schema(
+                    name=name, encoding=SchemaEncoding.JSONSchema,
+                    data=json.dumps(schema, separators=(",", ":")).encode())
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding=MessageEncoding.JSON, schema_id=sid)
+        except BaseException:
+            self._fh.close()
+            discard_temp(self._tmp)
+            raise
+
+    # -- context manager ------------------------------------------------------------------
+    def __enter__(self) -> TraceWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            self.close()
+        else:
+            error = exc_type.__name__ if not str(exc) else f"{exc_type.__name__}: {exc}"
+            self.close(interrupted=True, error=error)
+        return False
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        return dict(self._counts)
+
+    def set_metadata(self, **items: Any) -> None:
+        """Add or replace keys of the ``uav-cosim`` metadata record (written on close)."""
+        bad = self._RESERVED.intersection(items)
+        if bad:
+            raise ValueError(f"metadata keys reserved by the trace writer: {sorted(bad)}")
+        for k, v in items.items():
+            self._metadata[str(k)] = _metadata_str(v)
+
+    # -- low level ------------------------------------------------------------------------
+    def _write(self, topic: str, msg: dict, log_ns: int, publish_ns: int | None = None) -> None:
+        data = _encode(msg).encode()
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"trace {self.path} is closed")
+            seq = self._counts[topic]
+            self._writer.add_message(channel_id=self._channels[topic], log_time=log_ns,
+                                     data=data,
+                                     publish_time=log_ns if publish_ns is None else publish_ns,
+                                     sequence=seq)
+            self._counts[topic] = seq + 1
+
+    def flush(self) -> None:
+        """Write the open chunk to disk (keeps more of the trace if the process is killed
+        outright; costs compression ratio if done often)."""
+        with self._lock:
+            if not self._closed:
+                self._writer.flush()
+
+    # -- channels -------------------------------------------------------------------------
+    def link(self, record: Mapping[str, Any]) -> None:
+        """One /link transfer record with exactly :data:`LINK_FIELDS`.
+
+        A missing field raises ``KeyError(<name>)``; an unknown one ``ValueError``; a wrongly
+        typed one ``TypeError``; ``delivered`` must agree with ``t_deliver_s`` being set."""
+        msg = _required(record, LINK_CONVERTERS)
+        if len(record) != len(_LINK_KEYSET):
+            extra = sorted(str(k) for k in record if k not in _LINK_KEYSET)
+            raise ValueError(f"/link record has unknown fields {extra}; allowed: {LINK_FIELDS}")
+        t_send, t_del = msg["t_send_s"], msg["t_deliver_s"]
+        if t_send is None:
+            raise ValueError("/link field 't_send_s' must be finite")
+        if msg["delivered"]:
+            if t_del is None:
+                raise ValueError("/link record is delivered but t_deliver_s is null")
+            end = t_del
+        else:
+            if t_del is not None:
+                raise ValueError("/link record is not delivered but has a t_deliver_s")
+            spent = [x for x in (msg["airtime_s"], msg["max_delay_s"]) if x is not None]
+            end = t_send + (min(spent) if spent else 0.0)
+        self._write(TOPIC_LINK, msg, _ns(end, "link end time"), _ns(t_send, "t_send_s"))
+
+    def round(self, record: Mapping[str, Any]) -> None:
+        """One /round record: :data:`ROUND_FIELDS` plus optional extra numeric fields."""
+        msg = _required(record, ROUND_CONVERTERS)
+        for key, v in record.items():
+            if key not in msg:
+                if not isinstance(key, str):
+                    raise TypeError(f"/round field names must be strings, got {key!r}")
+                if v is not None and (isinstance(v, (str, bytes, bool))
+                                      or getattr(v, "dtype", None) is not None
+                                      and v.dtype.kind == "b"):
+                    raise TypeError(f"extra /round field {key!r} must be numeric, got {v!r}")
+                msg[key] = scalar_extra(v, key)
+        self._write(TOPIC_ROUND, msg, _ns(record["t_s"]))
+
+    def drop(self, record: Mapping[str, Any]) -> None:
+        """One /drops record: ``t_s, key, reason, bytes`` (+ optional scalar extras)."""
+        msg = _required(record, DROP_CONVERTERS)
+        for key, v in record.items():
+            if key not in msg:
+                msg[str(key)] = scalar_extra(v, str(key))
+        self._write(TOPIC_DROPS, msg, _ns(record["t_s"]))
+
+    def attention(self, round: int, t_s: float, method: str, scores: Any) -> None:
+        """Attention scores ``[N][H][N]`` of one round on /helper/attention."""
+        import numpy as np
+
+        arr = np.asarray(scores, dtype=float)
+        if arr.ndim != 3:
+            raise ValueError(f"scores must be 3-D [N][H][N], got shape {arr.shape}")
+        msg = {"round": to_int(round, "round"), "t_s": float(t_s),
+               "method": to_str(method, "method"), "n_agents": int(arr.shape[0]),
+               "n_heads": int(arr.shape[1]), "scores": finite_list(arr)}
+        self._write(TOPIC_ATTENTION, msg, _ns(t_s))
+
+    def poses(self, t_s: float, positions: Any, velocities: Any, arrived: Any,
+              bs_position_m: Any, destination_m: Any) -> None:
+        """UAV positions (N, 3) [m], velocities (N, 2 or 3) [m/s], arrived (N,), the base
+        station (2 or 3 coordinates) and the destination (one point or one per UAV).
+
+        Writes a ``foxglove.SceneUpdate`` on /uav/poses and plain JSON on /uav/state."""
+        import numpy as np
+
+        ns = _ns(t_s)
+        pos = as_rows(positions, (3,), "positions")
+        vel = as_rows(velocities, (2, 3), "velocities")
+        n = pos.shape[0]
+        if vel.shape[0] != n:
+            raise ValueError(f"velocities has {vel.shape[0]} rows, positions {n}")
+        arr = np.asarray(arrived).reshape(-1)
+        if arr.shape[0] != n:
+            raise ValueError(f"arrived has {arr.shape[0]} entries, positions {n}")
+        arr_b = [bool(a) for a in arr]
+        bs = point(bs_position_m, "bs_position_m")
+        dest = np.asarray(destination_m, dtype=float)
+        dests = [point(dest, "destination_m")] if dest.ndim <= 1 else \
+            [point(d, "destination_m") for d in dest]
+
+        self._write(TOPIC_STATE, {"t_s": float(t_s), "positions": finite_list(pos),
+                                  "velocities": finite_list(vel), "arrived": arr_b}, ns)
+
+        style = SceneStyle(self.marker_size_m, self.arrow_seconds, self.arrival_radius_m)
+        self._write(TOPIC_POSES, scene_update(ns, pos, vel, arr_b, bs, dests, style), ns)
+
+    # -- closing --------------------------------------------------------------------------
+    def close(self, *, interrupted: bool = False, error: str | None = None) -> Path | None:
+        """Finish the MCAP file and move it onto ``path``; idempotent.
+
+        Returns the final path, or None when it was already closed. If finishing itself fails
+        the temporary file is removed and the error propagates."""
+        with self._lock:
+            if self._closed:
+                return None
+            self._closed = True
+        with _sigint_deferred():
+            try:
+                md = dict(self._metadata)
+                md["interrupted"] = "true" if interrupted else "false"
+                if error is not None:
+                    md["error"] = error
+                md["time_base"] = "simulation time, ns since episode start"
+                md["trace_format"] = TRACE_FORMAT
+                md["message_counts"] = json.dumps(self._counts, separators=(",", ":"))
+                self._writer.add_metadata(METADATA_NAME, md)
+                self._writer.finish()
+                self._fh.close()
+                commit_temp(self._tmp, self.path)  # fsync file and directory, then rename
+            except BaseException:
+                with contextlib.suppress(Exception):
+                    self._fh.close()
+                discard_temp(self._tmp)
+                raise
+        return self.path
+
+    # compatibility with the mcap vocabulary
+    finish = close
