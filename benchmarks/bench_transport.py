@@ -3,7 +3,7 @@
     python benchmarks/bench_transport.py [--n 2000] [--processes]
 
 In-process (default): hub session + relay thread (the emulator's role) + an "agent" client and
-a "helper" client, all in this process (cosim.net.transport.measure_roundtrip). One message in
+a "helper" client, all in this process (tests/zenoh_tools.py, measure_roundtrip). One message in
 flight at a time.
   one-way     agent put -> helper mailbox, two zenoh hops (agent -> hub -> helper) + relay
   round trip  agent put -> helper echoes -> agent mailbox, four hops + two relays + the
@@ -21,26 +21,26 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
 from cosim.net import wire
-from cosim.net.transport import (
-    Keys,
-    Mailbox,
-    declare_publisher,
-    measure_roundtrip,
-    open_client,
-    open_hub,
-    summarize,
-    wait_matching,
-)
+from cosim.net.keys import Keys
+from cosim.net.session import declare_publisher, open_client, open_hub, wait_matching
+
+TESTS = str(Path(__file__).resolve().parents[1] / "tests")  # the Mailbox lives with the tests
+sys.path.insert(0, TESTS)
+from zenoh_tools import Mailbox, measure_roundtrip, summarize  # noqa: E402
 
 _ECHO = textwrap.dedent(
     """
     import sys
+    sys.path.insert(0, sys.argv[4])
     from cosim.net import wire
-    from cosim.net.transport import Keys, Mailbox, declare_publisher, open_client, wait_matching
+    from cosim.net.keys import Keys
+    from cosim.net.session import declare_publisher, open_client, wait_matching
+    from zenoh_tools import Mailbox
     endpoint, run_id, express = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
     keys = Keys(run_id)
     s = open_client(endpoint)
@@ -87,7 +87,8 @@ def cross_process_round_trip(n: int, express: bool, warmup: int = 50) -> list[fl
         thread = threading.Thread(target=relay, daemon=True)
         thread.start()
         proc = subprocess.Popen(
-            [sys.executable, "-c", _ECHO, hub.endpoint, keys.run_id, "1" if express else "0"],
+            [sys.executable, "-c", _ECHO, hub.endpoint, keys.run_id, "1" if express else "0",
+             TESTS],
             stdout=subprocess.PIPE,
             text=True,
         )

@@ -18,7 +18,7 @@ from agents.node import ActorWeights
 from cosim import scenario as S
 from cosim.link.emulator import FixedRateChannel, LinkState
 from cosim.net import wire
-from cosim.net.transport import (
+from cosim.net.session import (
     Liveliness,
     declare_publisher,
     free_tcp_endpoint,
@@ -317,7 +317,7 @@ def test_killed_agent_process_is_survived_and_its_traffic_counted_lost():
         def on_round(info):
             if info.round == 2:
                 os.kill(pid, signal.SIGKILL)
-                with Liveliness(rt.bus.hub.session, rt.keys.keys) as live:
+                with Liveliness(rt.bus.hub.session, rt.keys) as live:
                     assert live.wait_gone("uav1", 5.0)
 
         t0 = time.perf_counter()

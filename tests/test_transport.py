@@ -14,19 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from zenoh_tools import Mailbox, measure_roundtrip, summarize
 
 from cosim.net import wire
-from cosim.net.transport import (
-    Keys,
+from cosim.net.keys import Keys
+from cosim.net.session import (
     Liveliness,
-    Mailbox,
     declare_publisher,
     free_tcp_endpoint,
-    measure_roundtrip,
     open_client,
     open_hub,
     session_config,
-    summarize,
     wait_matching,
 )
 
@@ -341,7 +339,8 @@ _CHILD = textwrap.dedent(
     import sys, time
     import numpy as np
     from cosim.net import wire
-    from cosim.net.transport import Keys, Liveliness, declare_publisher, open_client, wait_matching
+    from cosim.net.keys import Keys
+    from cosim.net.session import Liveliness, declare_publisher, open_client, wait_matching
     endpoint, run_id = sys.argv[1], sys.argv[2]
     keys = Keys(run_id)
     s = open_client(endpoint, lease_ms=500)

@@ -33,21 +33,26 @@ import argparse
 import math
 import os
 import queue
-import struct
 import threading
-import time
 from collections.abc import Callable
 
 import zenoh
 
 from agents.node import ABLATIONS, ActorWeights, AgentNode
 from cosim.net import wire
-from cosim.net.transport import Keys, Liveliness, declare_publisher, open_client, wait_matching
+from cosim.net.keys import Keys
+from cosim.net.session import (
+    STAMP,
+    Liveliness,
+    declare_publisher,
+    open_client,
+    stamp,
+    subscribe,
+    wait_matching,
+)
 from helper.node import HelperNode
 
 __all__ = [
-    "ATTACHMENT",
-    "RunKeys",
     "NodeRunner",
     "serve_many",
     "msg_shape_for",
@@ -58,50 +63,7 @@ __all__ = [
     "main",
 ]
 
-ATTACHMENT = struct.Struct("<dd")  # (perf_counter at the put, reported transit or NaN)
 _NAN = float("nan")
-
-
-class RunKeys:
-    """Every key expression of one run (see docs/wire-format.md, "Key expressions")."""
-
-    def __init__(self, run_id: str):
-        self.keys = Keys(run_id)
-        self.root = self.keys.root
-
-    def ul_tx(self, n) -> str:
-        return self.keys.ul_tx(n)
-
-    def ul_rx(self, n) -> str:
-        return self.keys.ul_rx(n)
-
-    def dl_tx(self, n) -> str:
-        return self.keys.dl_tx(n)
-
-    def dl_rx(self, n) -> str:
-        return self.keys.dl_rx(n)
-
-    def agent_ctl(self, n: int) -> str:
-        return self.keys.ctl(f"uav{int(n)}")
-
-    @property
-    def helper_ctl(self) -> str:
-        return self.keys.ctl("helper")
-
-    def act_tx(self, n: int) -> str:
-        return f"{self.root}/act/tx/{int(n)}"
-
-    @property
-    def att_tx(self) -> str:
-        return f"{self.root}/att/tx/helper"
-
-    def drop_tx(self, node: str) -> str:
-        return f"{self.root}/drop/tx/{node}"
-
-    @property
-    def inbox(self) -> str:
-        """What the orchestrator subscribes to: everything nodes send (``*/tx/*``)."""
-        return f"{self.root}/*/tx/*"
 
 
 def msg_shape_for(method: str, n_agents: int, msg_dim: int, embed_dim: int = 63) -> tuple:
@@ -139,7 +101,7 @@ def make_helper_node(policy, publish: Publish, *, dtype: str = "float32",
     )
 
 
-def agent_wiring(keys: RunKeys, n: int):
+def agent_wiring(keys: Keys, n: int):
     """(subscriptions {key: channel}, publications {(channel, uav): key}, report map)."""
     subs = {keys.agent_ctl(n): "ctl", keys.dl_rx(n): "dl"}
     pubs = {("ul", n): keys.ul_tx(n), ("act", n): keys.act_tx(n),
@@ -147,7 +109,7 @@ def agent_wiring(keys: RunKeys, n: int):
     return subs, pubs, ("dl", "act")
 
 
-def helper_wiring(keys: RunKeys, n_agents: int):
+def helper_wiring(keys: Keys, n_agents: int):
     subs = {keys.ul_rx("*"): "ul", keys.helper_ctl: "ctl"}
     pubs = {("dl", n): keys.dl_tx(n) for n in range(n_agents)}
     pubs[("att", None)] = keys.att_tx
@@ -163,7 +125,7 @@ class NodeRunner:
     reported on the next put of the second for the same UAV.
     """
 
-    def __init__(self, connect, keys: RunKeys, name: str, subs: dict, pubs: dict,
+    def __init__(self, connect, keys: Keys, name: str, subs: dict, pubs: dict,
                  report: tuple[str, str] | None = None, *, lease_ms: int | None = 1000,
                  watch_hub: bool = False, inbox: queue.SimpleQueue | None = None):
         self.connect = connect
@@ -185,18 +147,8 @@ class NodeRunner:
         self.callback_errors = 0
 
     # ------------------------------------------------------------------ zenoh side
-    def _callback(self, channel: str):
-        q = self._q
-
-        def on_sample(sample) -> None:  # zenoh thread: queue only
-            try:
-                att = sample.attachment
-                q.put_nowait((self, channel, str(sample.key_expr), sample.payload.to_bytes(),
-                              att.to_bytes() if att is not None else None,
-                              time.perf_counter()))
-            except Exception:  # noqa: BLE001
-                self.callback_errors += 1
-        return on_sample
+    def _count_callback_error(self) -> None:  # zenoh thread
+        self.callback_errors += 1
 
     def start(self, timeout_s: float = 10.0) -> None:
         """Open the session, declare publishers (matched), subscribers, then the token."""
@@ -208,8 +160,9 @@ class NodeRunner:
             if not wait_matching(pub, timeout_s):
                 raise RuntimeError(f"{self.name}: nobody subscribes to {self.pub_keys[ck]}")
         for key, channel in self.subs.items():
-            self._subs.append(self.session.declare_subscriber(key, self._callback(channel)))
-        self._live = Liveliness(self.session, self.keys.keys, watch=self.watch_hub)
+            self._subs.append(subscribe(self.session, key, self._q, (self, channel),
+                                        self._count_callback_error))
+        self._live = Liveliness(self.session, self.keys, watch=self.watch_hub)
         self._live.declare(self.name)
 
     def publish(self, channel: str, payload: bytes, uav: int | None = None) -> None:
@@ -217,12 +170,12 @@ class NodeRunner:
         if pub is None:
             return  # nothing wired for it (e.g. drop reports of a node run without them)
         rep = self._pending.pop(uav, _NAN) if channel == self.report_to else _NAN
-        pub.put(payload, attachment=ATTACHMENT.pack(time.perf_counter(), rep))
+        pub.put(payload, attachment=stamp(rep))
 
     def _note_transit(self, channel, key, att, t_recv) -> None:
-        if channel != self.report_from or att is None or len(att) != ATTACHMENT.size:
+        if channel != self.report_from or att is None or len(att) != STAMP.size:
             return
-        t_put, _ = ATTACHMENT.unpack(att)
+        t_put, _ = STAMP.unpack(att)
         if not math.isfinite(t_put):
             return
         try:
@@ -233,10 +186,10 @@ class NodeRunner:
 
     # ------------------------------------------------------------------ node side
     def process(self, item) -> None:
-        """Hand one queued sample ``(runner, channel, key, payload, attachment, t)`` over."""
-        _, channel, key, payload, att, t_recv = item
-        self._note_transit(channel, key, att, t_recv)
-        self.node.handle(channel, payload, key)
+        """Hand one queued sample (tagged ``(runner, channel)``) over."""
+        channel = item.tag[1]
+        self._note_transit(channel, item.key, item.attachment, item.t_wall)
+        self.node.handle(channel, item.payload, item.key)
 
     def serve(self, poll_s: float = 0.25) -> None:
         """Hand queued messages to the node until SHUTDOWN, :attr:`stop_event`, or (with
@@ -277,7 +230,7 @@ def serve_many(runners: list[NodeRunner], q: queue.SimpleQueue, stop_event: thre
                 if (hub_seen and "emulator" not in alive) or os.getppid() != parent:
                     return
             continue
-        item[0].process(item)
+        item.tag[0].process(item)
 
 
 # ---------------------------------------------------------------------- process entry
@@ -319,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     policy = Policy.load(args.policy)
-    keys = RunKeys(args.run_id)
+    keys = Keys(args.run_id)
     runners: list[NodeRunner] = []
     inbox: queue.SimpleQueue = queue.SimpleQueue()  # one thread serves every node hosted here
     if args.node == "helper":

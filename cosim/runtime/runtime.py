@@ -73,9 +73,7 @@ import torch
 from cosim.link.emulator import HeldCopies, LinkEmulator, RadioChannel, Transfer, make_transfers
 from cosim.net import wire
 from cosim.net.host import (
-    ATTACHMENT,
     NodeRunner,
-    RunKeys,
     agent_wiring,
     helper_wiring,
     make_agent_node,
@@ -83,11 +81,16 @@ from cosim.net.host import (
     msg_shape_for,
     serve_many,
 )
-from cosim.net.transport import (
+from cosim.net.keys import Keys
+from cosim.net.session import (
     DEFAULT_LISTEN,
     Liveliness,
+    Sample,
     declare_publisher,
     open_hub,
+    read_stamp,
+    stamp,
+    subscribe,
     wait_matching,
 )
 from cosim.plant.world import World, WorldParams
@@ -183,13 +186,6 @@ class EpisodeResult:
 # ---------------------------------------------------------------------------- buses
 
 
-class _Item:
-    __slots__ = ("key", "payload", "att", "t")
-
-    def __init__(self, key, payload, att, t):
-        self.key, self.payload, self.att, self.t = key, payload, att, t
-
-
 class _DirectBus:
     """No transport: ``send`` calls the receiving node's ``handle``; nodes' publishes land in
     the orchestrator's inbox."""
@@ -198,7 +194,7 @@ class _DirectBus:
 
     def __init__(self):
         self.routes: dict[str, tuple[Any, str]] = {}
-        self.inbox: deque[_Item] = deque()
+        self.inbox: deque[Sample] = deque()
         self.nodes: dict[str, Any] = {}
 
     def add(self, node, subs: dict[str, str], pubs: dict) -> None:
@@ -212,14 +208,14 @@ class _DirectBus:
         def publish(channel, payload, uav=None):
             key = pubs.get((channel, uav))
             if key is not None:
-                inbox.append(_Item(key, payload, None, 0.0))
+                inbox.append(Sample(key, payload, None, 0.0))
         return publish
 
     def send(self, key: str, payload: bytes) -> None:
         node, channel = self.routes[key]
         node.handle(channel, payload, key)
 
-    def recv(self, timeout_s: float) -> _Item | None:
+    def recv(self, timeout_s: float) -> Sample | None:
         return self.inbox.popleft() if self.inbox else None
 
     def alive(self) -> set[str]:
@@ -235,14 +231,14 @@ class _ZenohBus:
 
     direct = False
 
-    def __init__(self, keys: RunKeys, listen: tuple[str, ...]):
+    def __init__(self, keys: Keys, listen: tuple[str, ...]):
         endpoints = [DEFAULT_LISTEN, *listen]
         self.hub = open_hub(endpoints, allow_remote=bool(listen))
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.pubs: dict[str, Any] = {}
         try:
-            self.sub = self.hub.session.declare_subscriber(keys.inbox, self._on_sample)
-            self.live = Liveliness(self.hub.session, keys.keys)
+            self.sub = subscribe(self.hub.session, keys.inbox, self.q)
+            self.live = Liveliness(self.hub.session, keys)
             self.live.declare("emulator")
         except BaseException:
             self.hub.close()
@@ -252,23 +248,15 @@ class _ZenohBus:
                 and e not in listen]
         self.endpoint = (loop or self.hub.locators)[0]
 
-    def _on_sample(self, sample) -> None:  # zenoh thread: queue only
-        try:
-            att = sample.attachment
-            self.q.put(_Item(str(sample.key_expr), sample.payload.to_bytes(),
-                             att.to_bytes() if att is not None else None, time.perf_counter()))
-        except Exception:  # noqa: BLE001
-            pass
-
     def declare(self, keys: list[str]) -> None:
         for k in keys:
             if k not in self.pubs:
                 self.pubs[k] = declare_publisher(self.hub.session, k)
 
     def send(self, key: str, payload: bytes) -> None:
-        self.pubs[key].put(payload, attachment=ATTACHMENT.pack(time.perf_counter(), _NAN))
+        self.pubs[key].put(payload, attachment=stamp())
 
-    def recv(self, timeout_s: float) -> _Item | None:
+    def recv(self, timeout_s: float) -> Sample | None:
         try:
             if timeout_s <= 0:
                 return self.q.get_nowait()
@@ -318,7 +306,7 @@ class Runtime:
         if why:
             raise ValueError(why)
         self.run_id = run_id or f"r{uuid.uuid4().hex[:10]}"
-        self.keys = RunKeys(self.run_id)
+        self.keys = Keys(self.run_id)
         agents = policy.agents
         self.embed_dim = agents.embed_dim
         self.msg_shape = msg_shape_for(self.method, self.n, agents.msg_dim, agents.embed_dim)
@@ -602,7 +590,7 @@ class Runtime:
         if ep.trace is not None:
             ep.trace.drop(rec)
 
-    def _dispatch(self, item: _Item) -> None:
+    def _dispatch(self, item: Sample) -> None:
         """Validate one message sent to the orchestrator and file it in this round's buffers."""
         route = self._inbox_routes.get(item.key)
         if route is None:
@@ -647,9 +635,10 @@ class Runtime:
             self._drop(item.key, "duplicate", len(item.payload))
             return
         hop, rep = _NAN, _NAN
-        if item.att is not None and len(item.att) == ATTACHMENT.size:
-            t_put, rep = ATTACHMENT.unpack(item.att)
-            hop = item.t - t_put
+        stamped = read_stamp(item.attachment)
+        if stamped is not None:
+            t_put, rep = stamped
+            hop = item.t_wall - t_put
             if math.isfinite(hop):
                 ep.transit.append(hop)
             if math.isfinite(rep):

@@ -1,0 +1,123 @@
+"""The zenoh key expressions of one run (docs/wire-format.md, "Key expressions").
+
+Every key lives under ``uavcosim/<run_id>/``. Data keys carry a UAV index (or ``"*"`` for a
+wildcard subscription); ``tx`` is what a node sends to the emulator, ``rx`` what the emulator
+forwards once the link emulator delivered it.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+__all__ = ["PREFIX", "Keys"]
+
+PREFIX = "uavcosim"
+_CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")  # one key chunk, no wildcards or '/'
+
+
+def _chunk(name, what: str) -> str:
+    s = str(name)
+    if not _CHUNK.match(s):
+        raise ValueError(f"{what} {name!r} must be one key chunk of [A-Za-z0-9_.-]")
+    return s
+
+
+def _uav(uav) -> str:
+    if uav == "*":
+        return "*"
+    if isinstance(uav, bool) or not isinstance(uav, int) or uav < 0:
+        raise ValueError(f"uav index must be an int >= 0 or '*', got {uav!r}")
+    return str(uav)
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one run, all under ``uavcosim/<run_id>/``.
+
+    Radio links: ``ul_tx(n)`` agent -> emulator, ``ul_rx(n)`` emulator -> helper,
+    ``dl_tx(n)`` helper -> emulator, ``dl_rx(n)`` emulator -> agent. Control plane:
+    ``agent_ctl(n)`` / ``helper_ctl`` emulator -> node, ``act_tx(n)`` agent -> emulator,
+    ``att_tx`` helper -> emulator, ``drop_tx(node)`` drop reports, ``alive(node)`` liveliness.
+    """
+
+    run_id: str
+    prefix: str = PREFIX
+
+    def __post_init__(self):
+        _chunk(self.run_id, "run_id")
+        _chunk(self.prefix, "prefix")
+
+    @property
+    def root(self) -> str:
+        return f"{self.prefix}/{self.run_id}"
+
+    # ------------------------------------------------------------------ radio links
+    def ul_tx(self, uav) -> str:
+        return f"{self.root}/ul/tx/{_uav(uav)}"
+
+    def ul_rx(self, uav) -> str:
+        return f"{self.root}/ul/rx/{_uav(uav)}"
+
+    def dl_tx(self, uav) -> str:
+        return f"{self.root}/dl/tx/{_uav(uav)}"
+
+    def dl_rx(self, uav) -> str:
+        return f"{self.root}/dl/rx/{_uav(uav)}"
+
+    # ------------------------------------------------------------------ control plane
+    def ctl(self, name: str = "*") -> str:
+        return f"{self.root}/ctl/{name if name in ('*', '**') else _chunk(name, 'ctl name')}"
+
+    def agent_ctl(self, n: int) -> str:
+        return self.ctl(f"uav{int(n)}")
+
+    @property
+    def helper_ctl(self) -> str:
+        return self.ctl("helper")
+
+    def act_tx(self, n: int) -> str:
+        return f"{self.root}/act/tx/{int(n)}"
+
+    @property
+    def att_tx(self) -> str:
+        return f"{self.root}/att/tx/helper"
+
+    def drop_tx(self, node: str) -> str:
+        return f"{self.root}/drop/tx/{node}"
+
+    @property
+    def inbox(self) -> str:
+        """What the emulator subscribes to: everything nodes send (``*/tx/*``)."""
+        return f"{self.root}/*/tx/*"
+
+    def alive(self, node: str = "*") -> str:
+        return f"{self.root}/alive/{node if node == '*' else _chunk(node, 'node')}"
+
+    def all(self) -> str:
+        return f"{self.root}/**"
+
+    # ------------------------------------------------------------------ parsing
+    def parse(self, key: str) -> tuple[str, ...]:
+        """Split a key of this run into its parts after the root.
+
+        ``"uavcosim/r/ul/rx/3"`` -> ``("ul", "rx", "3")``; raises ValueError for other runs.
+        """
+        key = str(key)
+        if not key.startswith(self.root + "/"):
+            raise ValueError(f"{key!r} is not under {self.root!r}")
+        return tuple(key[len(self.root) + 1 :].split("/"))
+
+    def uav_of(self, key: str) -> int:
+        """The UAV index of a ``ul/*/n`` or ``dl/*/n`` key."""
+        parts = self.parse(key)
+        if len(parts) != 3 or parts[0] not in ("ul", "dl") or parts[1] not in ("tx", "rx"):
+            raise ValueError(f"{key!r} is not a data key")
+        return int(parts[2])
+
+    def node_of(self, key: str) -> str:
+        """The node name of an ``alive/<node>`` key."""
+        parts = self.parse(key)
+        if len(parts) != 2 or parts[0] != "alive":
+            raise ValueError(f"{key!r} is not a liveliness key")
+        return parts[1]
