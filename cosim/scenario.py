@@ -26,6 +26,7 @@ from pydantic import (
     model_validator,
 )
 
+from agents.spaces import OBS_DIM
 from helper.method import Method
 
 SWEEP_SPECIAL_KEYS = ("method", "seed")
@@ -76,6 +77,15 @@ class StartConfig(_Section):
     crossing_angle_jitter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
         0.0, description="crossing: fraction of its slot (2 pi / N) a start angle is spread over"
     )
+
+    @model_validator(mode="after")
+    def _jitter_inside_radius(self):
+        if self.crossing_radius_jitter_m >= self.crossing_radius_m:
+            raise _keyed(
+                "world.start.crossing_radius_jitter_m", self.crossing_radius_jitter_m,
+                f"must be less than world.start.crossing_radius_m = {self.crossing_radius_m:g}",
+            )
+        return self
 
 
 class WindConfig(_Section):
@@ -133,6 +143,16 @@ class WorldConfig(_Section):
         if min(v) <= 0:
             raise ValueError(f"both sides must be > 0 (got {list(v)})")
         return v
+
+    @property
+    def obs_dim(self) -> int:
+        """Size of a UAV's observation: OBS_DIM, plus 2 with observe_position."""
+        return OBS_DIM + (2 if self.observe_position else 0)
+
+    @property
+    def area_scale_m(self) -> float:
+        """Normalisation of the observed offsets: the larger side of the region."""
+        return max(self.area_m)
 
 
 # ---------------------------------------------------------------------------- radio
