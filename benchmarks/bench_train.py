@@ -34,7 +34,7 @@ from agents.sac import SACConfig, SACLearner
 from agents.spaces import ACT_DIM
 from cosim import scenario as scn_mod
 from cosim.jobs.train import keep_freed_memory
-from cosim.plant.world import World, WorldParams
+from cosim.plant.world import World
 from cosim.policy import Policy
 from helper.batched import StackedMessages
 
@@ -44,7 +44,7 @@ METHODS = ("none", "vanilla", "mha3", "isha3", "isha1")
 class Case:
     def __init__(self, method: str, scn, batch: int, n_envs: int):
         n = scn.world.num_uavs
-        params = WorldParams.from_config(scn.world)
+        params = scn.world
         od = params.obs_dim
         self.policy = Policy.fresh(method, n, seed=0, obs_dim=od,
                                    share_parameters=scn.training.share_parameters)

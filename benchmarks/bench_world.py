@@ -13,17 +13,18 @@ import time
 
 import torch
 
-from cosim.plant.world import WindParams, World, WorldParams
+from cosim.plant.world import World
+from cosim.scenario import WindConfig, WorldConfig
 
 
 def bench(n_envs: int, n_uavs: int, wind: str, seconds: float, dtype: torch.dtype) -> float:
-    params = WorldParams(
+    cfg = WorldConfig(
         num_uavs=n_uavs,
         area_m=(4000.0, 4000.0) if n_uavs > 16 else (1000.0, 1000.0),
-        wind=WindParams(model=wind),
+        wind=WindConfig(model=wind),
         horizon_s=1e9,  # never done during the benchmark
     )
-    world = World(params, n_envs=n_envs, dtype=dtype)
+    world = World(cfg, n_envs=n_envs, dtype=dtype)
     g = torch.Generator().manual_seed(0)
     world.reset(g)
     act = torch.rand(n_envs, n_uavs, 2, generator=g, dtype=dtype) * 2 - 1

@@ -21,25 +21,26 @@ from agents.spaces import ACT_DIM
 from cosim import scenario as scn_mod
 from cosim.jobs.evaluate import paired_differences, rollout, summary_with_intervals
 from cosim.jobs.train import train
-from cosim.plant.world import StartParams, WindParams, World, WorldParams
+from cosim.plant.world import World
 from cosim.policy import Policy
+from cosim.scenario import RewardConfig, StartConfig, WindConfig, WorldConfig
 from helper import HelperBank
 from helper.batched import StackedMessages
 
 ROOT = Path(__file__).resolve().parents[1]
 CROSSING = ROOT / "scenarios" / "crossing.yaml"
-NO_WIND = WindParams(model="none")
+NO_WIND = WindConfig(model="none")
 
 
 def gen(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-def crossing_params(n=8, **kw) -> WorldParams:
-    start = StartParams(mode="crossing", crossing_center_m=(500.0, 500.0), crossing_radius_m=250,
+def crossing_params(n=8, **kw) -> WorldConfig:
+    start = StartConfig(mode="crossing", crossing_center_m=(500.0, 500.0), crossing_radius_m=250,
                         crossing_radius_jitter_m=50, crossing_angle_jitter=0.8)
     kw.setdefault("wind", NO_WIND)
-    return WorldParams(num_uavs=n, start=start, max_speed_mps=50, max_accel_mps2=25,
+    return WorldConfig(num_uavs=n, start=start, max_speed_mps=50, max_accel_mps2=25,
                        observe_position=True, horizon_s=25, **kw)
 
 
@@ -91,7 +92,7 @@ def test_action_switch_inside_the_interval_equals_holding_the_old_action_until_t
     """No wind, no speed limit reached: the piecewise-constant acceleration is integrated
     exactly, so one 1 s step switching at 0.35 s equals a 0.35 s step of the old action and a
     0.65 s step of the new one; a UAV switching at 0 takes the new action for the whole step."""
-    prm = WorldParams(num_uavs=2, wind=NO_WIND, max_speed_mps=100.0, max_accel_mps2=5.0,
+    prm = WorldConfig(num_uavs=2, wind=NO_WIND, max_speed_mps=100.0, max_accel_mps2=5.0,
                       horizon_s=100.0)
     start = torch.tensor([[[100.0, 100.0], [600.0, 600.0]]], dtype=torch.float64)
     old = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]], dtype=torch.float64)
@@ -118,7 +119,7 @@ def test_action_switch_inside_the_interval_equals_holding_the_old_action_until_t
 
 
 def test_switch_at_zero_is_bit_identical_to_no_switch():
-    prm = crossing_params(n=4, wind=WindParams(model="gaussian", std_mps=1.0))
+    prm = crossing_params(n=4, wind=WindConfig(model="gaussian", std_mps=1.0))
     a, b = World(prm, n_envs=2), World(prm, n_envs=2)
     a.reset(gen(3))
     b.reset(gen(3))
@@ -133,7 +134,7 @@ def test_switch_at_zero_is_bit_identical_to_no_switch():
 def test_a_contact_inside_a_long_round_is_seen_on_the_sub_steps():
     """Two UAVs pass each other head on at 20 m/s relative speed inside one 2 s round; they are
     20 m apart at both round ends, so an end-of-round sample would see nothing."""
-    prm = WorldParams(num_uavs=2, wind=NO_WIND, max_speed_mps=20.0, max_accel_mps2=1e-6,
+    prm = WorldConfig(num_uavs=2, wind=NO_WIND, max_speed_mps=20.0, max_accel_mps2=1e-6,
                       horizon_s=100.0, collision_radius_m=5.0, destination_m=(0.0, 0.0))
     w = World(prm, dtype=torch.float64)
     w.reset(positions=torch.tensor([[[490.0, 500.0], [510.0, 500.0]]]),
@@ -146,11 +147,9 @@ def test_a_contact_inside_a_long_round_is_seen_on_the_sub_steps():
 
 
 def test_collision_penalty_ramps_inside_the_safety_radius():
-    from cosim.plant.world import RewardParams
-
-    rw = RewardParams(collision_weight=0.0, collision_penalty=10.0, safety_radius_m=30.0,
+    rw = RewardConfig(collision_weight=0.0, collision_penalty=10.0, safety_radius_m=30.0,
                       distance_unit_m=20.0)
-    prm = WorldParams(num_uavs=2, wind=NO_WIND, reward=rw, horizon_s=100.0)
+    prm = WorldConfig(num_uavs=2, wind=NO_WIND, reward=rw, horizon_s=100.0)
     w = World(prm, dtype=torch.float64)
     w.reset(positions=torch.tensor([[[500.0, 500.0], [515.0, 500.0]]]))
     _, r, info = w.step(torch.zeros(1, 2, 2), 0.1)

@@ -21,7 +21,6 @@ from cosim.jobs.report import (
 )
 from cosim.jobs.sweep import run_sweep
 from cosim.jobs.table import table1
-from cosim.plant.world import WorldParams
 from cosim.policy import Policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,7 +90,7 @@ def test_proportion_bands_never_leave_unit_interval():
 # ---------------------------------------------------------------------------- trajectories
 def test_crossing_start_is_not_forced_into_a_cluster():
     scn = S.load(ROOT / "scenarios" / "crossing.yaml", ["world.horizon_s=3"])
-    pol = Policy.fresh("isha3", 8, seed=0, obs_dim=WorldParams.from_config(scn.world).obs_dim,
+    pol = Policy.fresh("isha3", 8, seed=0, obs_dim=scn.world.obs_dim,
                        share_parameters=True)
     r = trajectory_rollout(scn, pol, seed=0)
     assert r["start_mode"] == "crossing"

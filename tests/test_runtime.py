@@ -428,11 +428,11 @@ def test_late_downlink_switches_the_action_later_inside_the_interval():
         assert [r["delivered"] for r in dl] == [True, True, False]
     assert all(r["switch_s"] is None for r in res.records if r["direction"] == "ul")
     # the same plant stepped by hand with these switch times gives the same positions...
-    from cosim.plant.world import World, WorldParams
+    from cosim.plant.world import World
     from cosim.runtime.runtime import episode_seed
 
     def replay(switch):
-        w = World(WorldParams.from_config(scn.world), n_envs=1)
+        w = World(scn.world, n_envs=1)
         w.reset(torch.Generator().manual_seed(episode_seed(scn.seed, 0)))
         for a in seen:
             w.step(torch.from_numpy(a).unsqueeze(0), 0.7328, switch_s=switch)

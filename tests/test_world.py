@@ -1,31 +1,43 @@
-"""Tests of the UAV world (cosim.plant.world), its kinematics (cosim.plant.kinematics) and the
-PettingZoo adapter (cosim.plant.pettingzoo)."""
+"""Tests of the UAV world (cosim.plant: world, kinematics, wind, starts, reward, metrics), the
+world section of the scenario it takes, and the PettingZoo adapter (cosim.plant.pettingzoo)."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
-from types import SimpleNamespace
+from pathlib import Path
+from typing import get_args
 
 import numpy as np
+import pydantic
 import pytest
 import torch
 
 from agents.spaces import ACT_DIM, OBS_DIM
-from cosim.plant.kinematics import (
+from cosim import scenario as S
+from cosim.plant.metrics import summarize
+from cosim.plant.starts import START_MODES
+from cosim.plant.wind import (
+    WIND_MODELS,
     gaussian_displacement_variance,
     ou_coefficients,
     ou_displacement_variance,
 )
-from cosim.plant.world import RewardParams, StartParams, WindParams, World, WorldParams, summarize
+from cosim.plant.world import World
+from cosim.scenario import RewardConfig, StartConfig, WindConfig, WorldConfig
 
-NO_WIND = WindParams(model="none")
+ROOT = Path(__file__).resolve().parents[1]
+NO_WIND = WindConfig(model="none")
 
 
 def make(n=2, e=1, dtype=torch.float32, **kw):
     kw.setdefault("wind", NO_WIND)
-    params = WorldParams(num_uavs=n, **kw)
-    return World(params, n_envs=e, dtype=dtype)
+    cfg = WorldConfig(num_uavs=n, **kw)
+    return World(cfg, n_envs=e, dtype=dtype)
+
+
+def changed(cfg: WorldConfig, **kw) -> WorldConfig:
+    """``cfg`` with some keys replaced, validated again."""
+    return WorldConfig.model_validate({**cfg.model_dump(), **kw})
 
 
 def zeros_action(w: World) -> torch.Tensor:
@@ -51,9 +63,9 @@ def test_zero_action_no_wind_is_exactly_stationary():
 @pytest.mark.parametrize("dts", [[2.0], [0.1] * 20, [0.7, 1.3]])
 def test_gaussian_wind_drift_matches_std_whatever_the_interval(dts):
     std = 2.0
-    e = 6000
-    w = make(n=1, e=e, wind=WindParams(model="gaussian", std_mps=std))
-    start = torch.full((e, 1, 2), 500.0)
+    e = 3000  # x 2 UAVs x 2 axes: 12000 samples
+    w = make(n=2, e=e, wind=WindConfig(model="gaussian", std_mps=std))
+    start = torch.full((e, 2, 2), 500.0)
     w.reset(gen(1), positions=start)
     for dt in dts:
         w.step(zeros_action(w), dt)
@@ -70,9 +82,9 @@ def test_gaussian_wind_drift_matches_std_whatever_the_interval(dts):
 @pytest.mark.parametrize("dts", [[3.0], [0.1] * 30, [1.3, 1.7]])
 def test_ou_wind_drift_matches_theory_whatever_the_interval(dts):
     std, tau = 1.5, 2.0
-    e = 6000
-    w = make(n=1, e=e, wind=WindParams(model="ou", std_mps=std, tau_s=tau))
-    start = torch.full((e, 1, 2), 500.0)
+    e = 3000  # x 2 UAVs x 2 axes: 12000 samples
+    w = make(n=2, e=e, wind=WindConfig(model="ou", std_mps=std, tau_s=tau))
+    start = torch.full((e, 2, 2), 500.0)
     w.reset(gen(2), positions=start)
     assert w.wind_mps.std().item() == pytest.approx(std, rel=0.04)  # stationary start
     for dt in dts:
@@ -114,14 +126,14 @@ def test_reward_matches_hand_computation_two_uavs():
     assert torch.allclose(r, torch.tensor([[0.1 - 1 / 12, 0.125 - 1 / 12]]), atol=1e-7)
 
     # goal cap r_g = 0.11 caps UAV 1 only: 0.11 - 1/12
-    w = make(n=2, reward=RewardParams(goal_cap=0.11))
+    w = make(n=2, reward=RewardConfig(goal_cap=0.11))
     w.reset(positions=pos)
     _, r, _ = w.step(zeros_action(w), 0.1)
     assert torch.allclose(r, torch.tensor([[0.1 - 1 / 12, 0.11 - 1 / 12]]), atol=1e-7)
 
     # distance unit 4 m: 25^-0.5 = 0.2, 16^-0.5 = 0.25, pair 9^-0.5 = 1/3, weight 2:
     # r- = -(2 / 2) * 1/3 = -1/3
-    w = make(n=2, reward=RewardParams(distance_unit_m=4.0, collision_weight=2.0))
+    w = make(n=2, reward=RewardConfig(distance_unit_m=4.0, collision_weight=2.0))
     w.reset(positions=pos)
     _, r, _ = w.step(zeros_action(w), 0.1)
     assert torch.allclose(r, torch.tensor([[0.2 - 1 / 3, 0.25 - 1 / 3]]), atol=1e-7)
@@ -130,7 +142,7 @@ def test_reward_matches_hand_computation_two_uavs():
 def test_reward_singularity_guard_and_arrived_excluded():
     # Two UAVs at the same point (0, 100): pair distance 0 -> clamped to min_distance_m.
     pos = torch.tensor([[[0.0, 100.0], [0.0, 100.0], [0.0, 10.0]]])  # UAV 2 starts arrived
-    w = make(n=3, reward=RewardParams(min_distance_m=4.0))
+    w = make(n=3, reward=RewardConfig(min_distance_m=4.0))
     w.reset(positions=pos)
     assert w.arrived.tolist() == [[False, False, True]]
     _, r, info = w.step(zeros_action(w), 0.1)
@@ -162,11 +174,12 @@ def test_interval_invariance_one_long_step_equals_ten_short_steps():
 
 
 def test_long_step_uses_substeps_and_matches_short_steps_float64():
-    pos = torch.tensor([[[500.0, 500.0]]], dtype=torch.float64)
-    vel = torch.tensor([[[15.0, 10.0]]], dtype=torch.float64)  # will hit the 20 m/s limit
-    act = torch.tensor([[[1.0, 0.4]]], dtype=torch.float64)
-    a = make(n=1, dtype=torch.float64)
-    b = make(n=1, dtype=torch.float64)
+    # UAV 1 is landed on the destination from the start: inert
+    pos = torch.tensor([[[500.0, 500.0], [0.0, 0.0]]], dtype=torch.float64)
+    vel = torch.tensor([[[15.0, 10.0], [0.0, 0.0]]], dtype=torch.float64)  # hits 20 m/s
+    act = torch.tensor([[[1.0, 0.4], [0.0, 0.0]]], dtype=torch.float64)
+    a = make(n=2, dtype=torch.float64)
+    b = make(n=2, dtype=torch.float64)
     a.reset(positions=pos, velocities=vel)
     b.reset(positions=pos, velocities=vel)
     _, _, info = a.step(act, 1.3)
@@ -177,7 +190,7 @@ def test_long_step_uses_substeps_and_matches_short_steps_float64():
     torch.testing.assert_close(a.velocity, b.velocity, rtol=0, atol=1e-12)
     assert float(torch.linalg.vector_norm(a.velocity)) == pytest.approx(20.0)
     # a non-multiple interval is split into equal sub-steps <= substep_s, exact without clipping
-    c = make(n=1, dtype=torch.float64)
+    c = make(n=2, dtype=torch.float64)
     c.reset(positions=pos, velocities=torch.zeros_like(vel))
     _, _, info = c.step(act * 0.5, 0.25)
     assert info["n_substeps"] == 3 and info["substep_s"] == pytest.approx(0.25 / 3)
@@ -239,10 +252,12 @@ def test_arrival_time_interpolated_and_uav_frozen():
 def test_arrival_detected_when_passing_through_inside_a_substep():
     # Sub-step 1 s at 80 m/s: the segment (460,500)->(540,500) crosses the disc of radius 20
     # around (500,500) although both end points are outside; entry at x = 480, t = 0.25 s.
-    w = make(
-        n=1, destination_m=(500.0, 500.0), max_speed_mps=100.0, substep_s=1.0, max_accel_mps2=0.0
+    # (zero action; UAV 1 is landed on the destination from the start)
+    w = make(n=2, destination_m=(500.0, 500.0), max_speed_mps=100.0, substep_s=1.0)
+    w.reset(
+        positions=torch.tensor([[[460.0, 500.0], [500.0, 500.0]]]),
+        velocities=torch.tensor([[[80.0, 0.0], [0.0, 0.0]]]),
     )
-    w.reset(positions=torch.tensor([[[460.0, 500.0]]]), velocities=torch.tensor([[[80.0, 0.0]]]))
     _, _, info = w.step(zeros_action(w), 1.0)
     assert bool(info["arrived"][0, 0]) and bool(w.done[0])
     assert float(w.arrival_time_s[0, 0]) == pytest.approx(0.25, abs=1e-5)
@@ -357,7 +372,7 @@ def test_summarize_over_envs_and_episodes():
 
 # ------------------------------------------------------------------------------ starts
 def test_clustered_and_uniform_starts_respect_constraints():
-    params = WorldParams(num_uavs=4, start=StartParams(mode="clustered"), wind=NO_WIND)
+    params = WorldConfig(num_uavs=4, start=StartConfig(mode="clustered"), wind=NO_WIND)
     w = World(params, n_envs=200)
     w.reset(gen(5))
     c = torch.tensor(params.start.cluster_center_m)
@@ -367,14 +382,14 @@ def test_clustered_and_uniform_starts_respect_constraints():
     assert float(d.min()) >= 20.0
     assert not w.arrived.any() and not w.done.any()
 
-    w = World(replace(params, num_uavs=64, start=StartParams()), n_envs=16)
+    w = World(changed(params, num_uavs=64, start=StartConfig()), n_envs=16)
     w.reset(gen(6))
     d = torch.linalg.vector_norm(w.position[:, :, None] - w.position[:, None], dim=-1)
     assert float((d + torch.eye(64) * 1e9).min()) >= 20.0
     assert float(w.position.min()) >= 0 and float(w.position.max()) <= 1000.0
     assert float(torch.linalg.vector_norm(w.position, dim=-1).min()) > 20.0  # not at the goal
 
-    impossible = replace(params, num_uavs=64)  # 64 UAVs 20 m apart in a 60 m disc
+    impossible = changed(params, num_uavs=64)  # 64 UAVs 20 m apart in a 60 m disc
     with pytest.raises(RuntimeError, match="could not place"):
         World(impossible).reset(gen(7))
 
@@ -407,7 +422,7 @@ def run_episode(world: World, generator, steps=40, dt=0.3, act_seed=9):
 
 @pytest.mark.parametrize("model", ["gaussian", "ou"])
 def test_batched_envs_equal_separate_runs_with_same_seeds(model):
-    params = WorldParams(num_uavs=4, wind=WindParams(model=model, std_mps=2.0, tau_s=1.0))
+    params = WorldConfig(num_uavs=4, wind=WindConfig(model=model, std_mps=2.0, tau_s=1.0))
     seeds = [11, 12, 13]
     batched = World(params, n_envs=3)
     # per-env actions: draw them for the batch and slice, so each separate run sees the same
@@ -430,7 +445,7 @@ def test_batched_envs_equal_separate_runs_with_same_seeds(model):
         torch.testing.assert_close(torch.stack(r_s)[:, 0], torch.stack(rew_b)[:, k], rtol=0, atol=0)
     # deterministic (no wind) dynamics: a single generator batch equals separate runs too,
     # given the same start positions
-    params0 = replace(params, wind=NO_WIND)
+    params0 = changed(params, wind=NO_WIND)
     b = World(params0, n_envs=3)
     b.reset(gen(1))
     start = b.position.clone()
@@ -445,7 +460,7 @@ def test_batched_envs_equal_separate_runs_with_same_seeds(model):
 
 
 def test_reproducible_with_same_seed():
-    params = WorldParams(num_uavs=4, wind=WindParams(model="gaussian", std_mps=1.0))
+    params = WorldConfig(num_uavs=4, wind=WindConfig(model="gaussian", std_mps=1.0))
     o1, r1 = run_episode(World(params, n_envs=5), gen(21))
     o2, r2 = run_episode(World(params, n_envs=5), gen(21))
     o3, _ = run_episode(World(params, n_envs=5), gen(22))
@@ -454,7 +469,7 @@ def test_reproducible_with_same_seed():
 
 
 def test_float64_option_close_to_float32():
-    params = WorldParams(num_uavs=4, wind=NO_WIND)
+    params = WorldConfig(num_uavs=4, wind=NO_WIND)
     o64, _ = run_episode(World(params, n_envs=2, dtype=torch.float64), gen(3), steps=3)
     assert o64.dtype == torch.float64
     # float32 and float64 draws differ: compare the dynamics from the same starts
@@ -471,52 +486,97 @@ def test_float64_option_close_to_float32():
 
 
 # ------------------------------------------------------------------------------ config
-def test_from_config_namespace_mapping_and_pydantic():
-    ns = SimpleNamespace(
-        num_uavs=6,
-        area_m=[800, 600],
-        altitude_m=40,
-        destination_m=[10, 20],
-        start=SimpleNamespace(mode="clustered", cluster_center_m=[400, 300], cluster_radius_m=80),
-        max_speed_mps=15,
-        max_accel_mps2=3,
-        wind=SimpleNamespace(model="ou", std_mps=0.5, tau_s=2),
-        arrival_radius_m=15,
-        collision_radius_m=8,
-        horizon_s=100,
-        substep_s=0.05,
-        reward=SimpleNamespace(goal_cap=2, distance_unit_m=10),
-    )
-    p = WorldParams.from_config(ns)
-    assert p.num_uavs == 6 and p.area_m == (800.0, 600.0) and p.destination_m == (10.0, 20.0)
-    assert p.start == StartParams("clustered", (400.0, 300.0), 80.0, 20.0)
-    assert p.wind == WindParams("ou", 0.5, 2.0)
-    assert p.reward == RewardParams(2.0, 10.0, 1.0, 1.0)
-    assert p.substep_s == 0.05 and p.area_scale_m == 800.0
-    assert WorldParams.from_config({"num_uavs": 3, "wind": {"model": "none"}}).wind.model == "none"
-    assert WorldParams.from_config(SimpleNamespace(world=ns)) == p
-    pydantic = pytest.importorskip("pydantic")
+def test_world_config_gives_the_plant_floats_pairs_and_derived_sizes():
+    cfg = WorldConfig.model_validate({
+        "num_uavs": 6, "area_m": [800, 600], "altitude_m": 40, "destination_m": [10, 20],
+        "start": {"mode": "clustered", "cluster_center_m": [400, 300], "cluster_radius_m": 80},
+        "max_speed_mps": 15, "max_accel_mps2": 3,
+        "wind": {"model": "ou", "std_mps": 0.5, "tau_s": 2},
+        "arrival_radius_m": 15, "collision_radius_m": 8, "horizon_s": 100, "substep_s": 0.05,
+        "reward": {"goal_cap": 2, "distance_unit_m": 10},
+    })
+    assert cfg.num_uavs == 6 and cfg.area_m == (800.0, 600.0) and cfg.destination_m == (10.0, 20.0)
+    assert isinstance(cfg.area_m[0], float) and isinstance(cfg.horizon_s, float)
+    assert cfg.start == StartConfig(mode="clustered", cluster_center_m=(400.0, 300.0),
+                                    cluster_radius_m=80.0, min_separation_m=20.0)
+    assert cfg.wind == WindConfig(model="ou", std_mps=0.5, tau_s=2.0)
+    assert cfg.reward == RewardConfig(goal_cap=2.0, distance_unit_m=10.0, collision_weight=1.0,
+                                      min_distance_m=1.0)
+    assert cfg.substep_s == 0.05 and cfg.area_scale_m == 800.0
+    assert cfg.obs_dim == OBS_DIM and changed(cfg, observe_position=True).obs_dim == OBS_DIM + 2
+    w = World(cfg, n_envs=2)
+    assert w.n_uavs == 6 and w.reset(gen(0)).shape == (2, 6, OBS_DIM)
+    # the plant's mode names are the schema's
+    assert START_MODES == get_args(StartConfig.model_fields["mode"].annotation)
+    assert WIND_MODELS == get_args(WindConfig.model_fields["model"].annotation)
 
-    class Start(pydantic.BaseModel):
-        mode: str = "clustered"
 
-    class Sec(pydantic.BaseModel):
-        num_uavs: int = 5
-        start: Start = Start()
+def test_scenario_world_section_goes_to_the_world_as_it_is():
+    scn = S.load(ROOT / "scenarios" / "crossing.yaml")
+    w = World(scn.world, n_envs=3)
+    assert w.cfg is scn.world
+    obs = w.reset(gen(1))
+    assert obs.shape == (3, scn.world.num_uavs, scn.world.obs_dim)
 
-    q = WorldParams.from_config(Sec())
-    assert q.num_uavs == 5 and q.start.mode == "clustered" and q.wind == WindParams()
-    with pytest.raises(ValueError):
-        WorldParams(wind=WindParams(model="storm"))
-    with pytest.raises(ValueError):
-        WorldParams(destination_m=(2000.0, 0.0))
+
+@pytest.mark.parametrize(
+    "world, key",
+    [
+        ({"wind": {"model": "storm"}}, "world.wind.model"),
+        ({"destination_m": [2000, 0]}, "world.destination_m: outside world.area_m"),
+        ({"start": {"mode": "crossing", "crossing_center_m": [100, 500]}},
+         "world.start.crossing_center_m"),
+        ({"start": {"crossing_radius_m": 50, "crossing_radius_jitter_m": 50}},
+         "world.start.crossing_radius_jitter_m: must be less than world.start.crossing_radius_m"),
+        ({"reward": {"goal_cap": 0}}, "world.reward.goal_cap"),
+        ({"num_uavs": 1}, "world.num_uavs"),
+    ],
+)
+def test_world_section_validation_names_the_key(world, key):
+    with pytest.raises(S.ScenarioError) as info:
+        S.from_dict({"method": "vanilla", "world": world}, "x.yaml")
+    assert key in str(info.value)
+
+
+def test_world_config_alone_refuses_bad_sections():
+    with pytest.raises(pydantic.ValidationError, match="model"):
+        WorldConfig(wind={"model": "storm"})
+    with pytest.raises(pydantic.ValidationError, match="crossing_radius_jitter_m"):
+        StartConfig(crossing_radius_m=50.0, crossing_radius_jitter_m=60.0)
+
+
+# ------------------------------------------------------------------------------ checkpoints
+def test_state_dict_round_trip_continues_the_same_episode():
+    cfg = WorldConfig(num_uavs=4, wind=WindConfig(model="ou", std_mps=2.0), collision_radius_m=400)
+    a = World(cfg, n_envs=2)
+    a.reset(gen(5))
+    act = torch.rand(2, 4, ACT_DIM, generator=gen(6)) * 2 - 1
+    for _ in range(3):
+        a.step(act, 0.3)
+    state = a.state_dict()
+    assert list(state) == ["position", "velocity", "wind_mps", "destination", "action", "arrived",
+                           "arrival_time_s", "time_s", "done", "_contact", "metrics",
+                           "any_contact", "was_reset"]
+    assert state["any_contact"] and bool(state["_contact"].any())
+    b = World(cfg, n_envs=2)
+    b.load_state_dict(state)
+    ga, gb = gen(7), gen(7)
+    for _ in range(3):
+        oa, ra, _ = a.step(act, 0.3, generator=ga)
+        ob, rb, _ = b.step(act, 0.3, generator=gb)
+    assert torch.equal(oa, ob) and torch.equal(ra, rb)
+    ma, mb = a.metrics(), b.metrics()
+    for k in ("rounds", "risk_samples", "risk_hits", "collision_events", "time_s", "done"):
+        assert torch.equal(ma[k], mb[k]), k
+    with pytest.raises(ValueError, match="world state 'position'"):
+        World(changed(cfg, num_uavs=3), n_envs=2).load_state_dict(state)
 
 
 # ------------------------------------------------------------------------------ PettingZoo
 def small_env(**kw):
     from cosim.plant.pettingzoo import UavParallelEnv
 
-    params = WorldParams(num_uavs=3, horizon_s=20.0, start=StartParams(mode="clustered"))
+    params = WorldConfig(num_uavs=3, horizon_s=20.0, start=StartConfig(mode="clustered"))
     return UavParallelEnv(params, **kw)
 
 
@@ -550,9 +610,10 @@ def test_pettingzoo_seed_and_episode():
 @pytest.mark.parametrize("dt", [0.1, 1.0, 1.3])
 def test_arrival_time_does_not_depend_on_the_control_interval(dt):
     # held action towards the goal from rest: arrival time is a property of the trajectory
-    w = make(n=1, dtype=torch.float64)
-    w.reset(positions=torch.tensor([[[300.0, 400.0]]], dtype=torch.float64))
-    act = torch.tensor([[[-0.6, -0.8]]], dtype=torch.float64)
+    # UAV 1 is landed on the destination from the start: done when UAV 0 arrives
+    w = make(n=2, dtype=torch.float64)
+    w.reset(positions=torch.tensor([[[300.0, 400.0], [0.0, 0.0]]], dtype=torch.float64))
+    act = torch.tensor([[[-0.6, -0.8], [0.0, 0.0]]], dtype=torch.float64)
     while not bool(w.done[0]):
         w.step(act, dt)
     # straight line, 500 m to go, 480 m to the disc: accelerate at 5 m/s^2 to 20 m/s (4 s, 40 m),

@@ -34,7 +34,8 @@ from typing import Any
 
 import torch
 
-from cosim.plant.world import World, WorldParams, summarize
+from cosim.plant.metrics import summarize
+from cosim.plant.world import World
 from cosim.policy import Policy, load_shipped
 from cosim.scenario import Scenario
 
@@ -91,7 +92,7 @@ def rollout(
         raise ValueError(f"--episodes: must be >= 1, got {k}")
     if messages not in ABLATIONS:
         raise ValueError(f"--messages: must be one of {', '.join(ABLATIONS)}, got {messages!r}")
-    params = WorldParams.from_config(scn.world)
+    params = scn.world
     why = policy.mismatch(params.num_uavs, params.obs_dim)
     if why:
         raise ValueError(why)

@@ -128,7 +128,7 @@ def trajectory_rollout(scn, policy, seed: int = 0) -> dict:
     halfway to the first arrival, when the UAVs still fly together."""
     import torch
 
-    from cosim.plant.world import World, WorldParams
+    from cosim.plant.world import World
 
     mode = scn.world.start.mode
     if mode != "crossing":
@@ -137,9 +137,8 @@ def trajectory_rollout(scn, policy, seed: int = 0) -> dict:
             update={"start": scn.world.start.model_copy(update={"mode": "clustered"})})
     else:
         cfg = scn.world
-    params = WorldParams.from_config(cfg)
     gen = torch.Generator().manual_seed(int(seed))
-    world = World(params, n_envs=1)
+    world = World(cfg, n_envs=1)
     obs = world.reset(gen)
     dt = float(scn.control.training_interval_s)
     positions, scores, times = [world.position[0].clone()], [], []

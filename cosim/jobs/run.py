@@ -34,7 +34,6 @@ from cosim.atomic import (
     write_parquet_atomic,
     write_text_atomic,
 )
-from cosim.plant.world import WorldParams
 from cosim.policy import Policy, load_shipped, shipped_path
 from cosim.provenance import command_line, git_revision, versions
 from cosim.runtime.runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
@@ -165,7 +164,7 @@ def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
         raise ValueError(f"method: the policy {ppath.name} is for {policy.method!r}, the scenario "
                          f"says {scn.method!r} (got {scn.method!r}); pass --set "
                          f"method={policy.method}")
-    why = policy.mismatch(scn.world.num_uavs, WorldParams.from_config(scn.world).obs_dim)
+    why = policy.mismatch(scn.world.num_uavs, scn.world.obs_dim)
     if why:
         raise ValueError(f"{why} (policy {ppath.name})")
     return policy, ppath

@@ -56,7 +56,7 @@ from agents.replay import ReplayBuffer
 from agents.sac import SACConfig, SACLearner
 from agents.spaces import ACT_DIM
 from cosim.atomic import write_bytes_atomic, write_csv_atomic, write_json_atomic
-from cosim.plant.world import World, WorldParams
+from cosim.plant.world import World
 from cosim.policy import Policy
 from cosim.provenance import command_line, git_revision, versions
 from cosim.scenario import Scenario, ScenarioError
@@ -180,7 +180,7 @@ class Trainer:
         t = scn.training
         self.n_envs = int(t.n_envs)
         self.dt = float(scn.control.training_interval_s)
-        self.world_params = WorldParams.from_config(scn.world)
+        self.world_params = scn.world
         n = self.world_params.num_uavs
         if Method.parse(method).agents_problem(n) is not None:
             raise ValueError(f"method: {method} needs K <= num_uavs - 1 = {n - 1}")

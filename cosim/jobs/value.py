@@ -22,9 +22,7 @@ VALUE_EPISODES = 100  # held-out starts per (method, ablation)
 
 def _fits(scn, policy) -> str | None:
     """Why `policy` cannot fly `scn` (None when it can)."""
-    from cosim.plant.world import WorldParams
-
-    params = WorldParams.from_config(scn.world)
+    params = scn.world
     return policy.mismatch(params.num_uavs, params.obs_dim)
 
 

@@ -1,13 +1,14 @@
 """PettingZoo ``ParallelEnv`` adapter over the batched :class:`cosim.plant.world.World` (E = 1).
 
-Agents ``uav_0 .. uav_{N-1}``. Observation ``Box(4,)`` float32 (offset to the destination /
-area scale, unbounded because wind can push a UAV out of the region; velocity / max speed in
-[-1, 1]); action ``Box(-1, 1, (2,))`` float32 (normalised acceleration). One ``step`` holds the
-actions for ``control_interval_s``. An agent *terminates* when it arrives (it is then removed
-from ``agents``); all remaining agents are *truncated* at the horizon. Agents missing from the
-action dict (none, in normal use) get a zero action. Seeding: ``reset(seed=...)`` creates the
-world's ``torch.Generator``; ``reset()`` without a seed continues the current generator
-(seeded 0 on first use).
+Built from the scenario's ``world`` section (:class:`cosim.scenario.WorldConfig`; its defaults
+when none is given). Agents ``uav_0 .. uav_{N-1}``. Observation ``Box(4,)`` float32 (offset to
+the destination / area scale, unbounded because wind can push a UAV out of the region;
+velocity / max speed in [-1, 1]); action ``Box(-1, 1, (2,))`` float32 (normalised
+acceleration). One ``step`` holds the actions for ``control_interval_s``. An agent
+*terminates* when it arrives (it is then removed from ``agents``); all remaining agents are
+*truncated* at the horizon. Agents missing from the action dict (none, in normal use) get a
+zero action. Seeding: ``reset(seed=...)`` creates the world's ``torch.Generator``; ``reset()``
+without a seed continues the current generator (seeded 0 on first use).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from agents.spaces import ACT_DIM, OBS_DIM
-from cosim.plant.world import World, WorldParams
+from cosim.plant.world import World
+from cosim.scenario import WorldConfig
 
 __all__ = ["UavParallelEnv"]
 
@@ -31,7 +33,7 @@ class UavParallelEnv(ParallelEnv):
 
     def __init__(
         self,
-        params: WorldParams | None = None,
+        cfg: WorldConfig | None = None,
         render_mode: str | None = None,
         control_interval_s: float = 0.1,
     ) -> None:
@@ -39,11 +41,11 @@ class UavParallelEnv(ParallelEnv):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}")
         if not control_interval_s > 0:
             raise ValueError("control_interval_s must be > 0")
-        self.params = params if params is not None else WorldParams()
+        self.cfg = cfg if cfg is not None else WorldConfig()
         self.render_mode = render_mode
         self.control_interval_s = float(control_interval_s)
-        self.world = World(self.params, n_envs=1)
-        self.possible_agents = [f"uav_{i}" for i in range(self.params.num_uavs)]
+        self.world = World(self.cfg, n_envs=1)
+        self.possible_agents = [f"uav_{i}" for i in range(self.cfg.num_uavs)]
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._generator: torch.Generator | None = None
@@ -100,7 +102,7 @@ class UavParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("step() called with no live agents; call reset()")
-        N = self.params.num_uavs
+        N = self.cfg.num_uavs
         act = np.zeros((1, N, ACT_DIM), dtype=np.float32)
         for a, u in actions.items():
             if a in self._index:

@@ -93,7 +93,7 @@ from cosim.net.session import (
     subscribe,
     wait_matching,
 )
-from cosim.plant.world import World, WorldParams
+from cosim.plant.world import World
 from cosim.trace.writer import TraceWriter
 
 __all__ = ["RuntimeOptions", "Runtime", "EpisodeResult", "RoundInfo", "episode_seed"]
@@ -301,7 +301,7 @@ class Runtime:
         self.method = policy.method
         self.dtype = scenario.message.dtype
         self.ablation = scenario.message.ablation
-        self.params = WorldParams.from_config(scenario.world)
+        self.params = scenario.world
         why = policy.mismatch(self.n, self.params.obs_dim)
         if why:
             raise ValueError(why)

@@ -1,0 +1,61 @@
+"""The reward of the plant (paper, System Model; ``world.reward``), one value per UAV and step.
+
+Per UAV ``n`` active at the start of the step, evaluated on the state at the *end* of the step
+(at the arrival point for a UAV that arrived during the step)::
+
+    d(x)  = max(x, min_distance_m) / distance_unit_m
+    r+    = min(d(|p_n - p_g,n|) ** -0.5, goal_cap)
+    r-    = -(collision_weight / N) * sum_{m != n, m active at the end of the step}
+                d(|p_n - p_m|) ** -0.5
+    rc    = -collision_penalty * sum_{m != n, active} max(0, 1 - |p_n - p_m| / safety_radius_m)
+    r     = r+ + r- + rc
+
+(``rc`` is ours, 0 in the paper scenario: a cost that SAC cannot trade against travel time,
+for benchmarks where avoiding each other must be learnt.)
+
+``N`` is ``num_uavs`` (fixed, as in the paper's 1/N); ``min_distance_m`` guards the singularity.
+A UAV that is not rewarded (landed before the step, or in a done environment) gets 0.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+if TYPE_CHECKING:
+    from cosim.scenario import RewardConfig
+
+__all__ = ["reward_terms"]
+
+
+def reward_terms(
+    d_goal: torch.Tensor,
+    d_m: torch.Tensor,
+    rewarded: torch.Tensor,
+    cfg: RewardConfig,
+    n_uavs: int,
+    scratch: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(reward, r_plus, r_minus)`` ``(E, N)``; ``r_minus`` includes ``rc``.
+
+    ``d_goal`` ``(E, N)``: distance to the own destination; ``d_m`` ``(E, N, N)``: pair
+    distances, inf to oneself and to inactive UAVs (so their terms vanish); ``rewarded``
+    ``(E, N)``: who earns a reward this step. ``scratch``: a tensor shaped like ``d_m``,
+    overwritten (no multi-MB temporary per step).
+    """
+    inv_unit = 1.0 / cfg.distance_unit_m
+    r_plus = torch.clamp(
+        torch.rsqrt(torch.clamp(d_goal, min=cfg.min_distance_m) * inv_unit), max=cfg.goal_cap
+    )
+    inv = scratch
+    torch.clamp(d_m, min=cfg.min_distance_m, out=inv)
+    inv.mul_(inv_unit).rsqrt_()
+    r_minus = inv.sum(-1) * -(cfg.collision_weight / n_uavs)
+    if cfg.collision_penalty > 0:
+        ramp = (1.0 - d_m / cfg.safety_radius_m).clamp_(min=0.0).sum(-1)
+        r_minus = r_minus - cfg.collision_penalty * ramp
+    zero = torch.zeros_like(r_plus)
+    r_plus = torch.where(rewarded, r_plus, zero)
+    r_minus = torch.where(rewarded, r_minus, zero)
+    return r_plus + r_minus, r_plus, r_minus
