@@ -1,14 +1,15 @@
-"""The agent node: the UAV side of one UAV n on the co-simulation transport.
+"""The agent node: the UAV side of one UAV n, as a state machine (no bytes, no transport).
 
 Per control round k the node
 
-1. receives its observation o^n (an ``OBSERVATION`` frame: the round starts),
-2. computes the embedding x^n with *its own* actor encoder and publishes the serialized bytes
-   on its uplink channel,
-3. holds the latest helper message m^n it received (a ``DOWNLINK`` frame); before any message
+1. receives its observation o^n (an ``observation`` event: the round starts),
+2. computes the embedding x^n with *its own* actor encoder and sends it on its uplink
+   channel ``"ul"``,
+3. holds the latest helper message m^n it received (a ``downlink`` event); before any message
    it uses a zero message and says so (:attr:`AgentNode.m_is_zero`),
 4. acts, u^n = pi(x^n, m^n), as soon as the downlink of round k arrives, or when it is told
-   that it will not (a ``DL_END`` frame: then with the m^n it holds), and publishes u^n.
+   that it will not (a ``dl_end`` event: then with the m^n it holds), and sends u^n on
+   ``"act"``.
 
 With a message of size 0 (the ``none`` method: no helper, no radio) steps 2-3 do not exist:
 the node acts on its own state as soon as it has its observation. ``ablation`` (the scenario's
@@ -17,13 +18,12 @@ the node acts on its own state as soon as it has its observation. ``ablation`` (
 ``shuffled`` ablation needs every UAV's message of the round, which only the emulator sees: it
 is applied there (the node reads what arrives, as with ``perfect``).
 
-The node knows neither zenoh nor the wire format's module: the caller injects a ``codec``
-(an object with ``encode``, ``decode``, ``peek_header``, ``Kind``, ``HELPER`` and
-``EMULATOR``, i.e. the module ``cosim.net.wire``) and a ``publish(channel, payload, uav)``
-function. Incoming bytes are handed to :meth:`AgentNode.handle` with the channel they arrived
-on (``"ctl"`` or ``"dl"``). Every malformed, unexpected or late input is dropped and counted
-(:attr:`AgentNode.drops`) and reported once on the ``"drop"`` channel (a small JSON object);
-it never raises.
+The node knows neither zenoh nor the wire format: :meth:`AgentNode.handle` takes one
+:class:`Event` (a decoded, validated frame's kind, header fields and float32 array; the node
+host in ``cosim.net`` decodes the bytes, checks the addresses and encodes what comes back) and
+returns what to do: :class:`Send` entries (channel, array and the header fields of the frame
+to send) and, for an event it refuses (an unexpected kind, a wrong shape, a late round), one
+:class:`Drop` with the reason. It never raises for an event it refuses.
 
 The actor is agent n's slice of the stacked SAC policy network, copied once into small float32
 numpy arrays (:class:`ActorWeights`): a node runs one agent's network, not all N, and numpy is
@@ -32,24 +32,44 @@ several times faster than torch for 63-wide layers of a single sample.
 
 from __future__ import annotations
 
-import json
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "drop_reason"]
+__all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "Drop", "Event", "Send"]
 
 ABLATIONS = ("perfect", "zero", "frozen", "shuffled")
 
-Publish = Callable[[str, bytes, "int | None"], None]
+
+@dataclass(frozen=True)
+class Event:
+    """One frame for the node: ``kind`` (the wire kind's name in lower case: ``observation``,
+    ``downlink``, ``dl_end``, ``reset``, ``shutdown``), its sender, round, send time and array."""
+
+    kind: str
+    round: int
+    t_sim_s: float
+    array: np.ndarray
+    sender: int = 0
 
 
-def drop_reason(exc: BaseException) -> str:
-    """A short reason code for a rejected message (``WireError.reason`` when there is one)."""
-    reason = getattr(exc, "reason", None)
-    return reason if isinstance(reason, str) and reason else type(exc).__name__
+@dataclass(frozen=True)
+class Send:
+    """A frame to send: on ``channel`` (``"ul"``: x^n, ``"act"``: u^n) about UAV ``uav``."""
+
+    channel: str
+    uav: int | None
+    array: np.ndarray
+    round: int
+    t_sim_s: float
+
+
+@dataclass(frozen=True)
+class Drop:
+    """The event was refused: ``reason`` is ``kind``, ``shape`` or ``late``."""
+
+    reason: str
 
 
 def _layers(mlp, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -132,13 +152,11 @@ class ActorWeights:
 
 
 class AgentNode:
-    """UAV ``uav`` on the transport (see the module docstring for the protocol).
+    """UAV ``uav``'s state machine (see the module docstring for the protocol).
 
     ``msg_shape``: the shape of m^n on the wire (``(msg_dim,)``, or ``(N - 1, 63)`` for
-    Vanilla). ``dtype``: the wire dtype of x^n (``float32``, ``float16``, ``int8``).
-    ``publish(channel, payload, uav)`` is called with ``"ul"`` (x^n), ``"act"`` (u^n) and
-    ``"drop"`` (a JSON drop report) -- never from inside a zenoh callback by construction:
-    the caller's runner calls :meth:`handle` from its own thread.
+    Vanilla). :meth:`handle` returns :class:`Send` entries on ``"ul"`` (x^n) and ``"act"``
+    (u^n), or one :class:`Drop`.
     """
 
     def __init__(
@@ -147,9 +165,6 @@ class AgentNode:
         actor: ActorWeights,
         msg_shape: tuple[int, ...],
         *,
-        codec,
-        publish: Publish,
-        dtype: str = "float32",
         deterministic: bool = True,
         seed: int | None = None,
         ablation: str = "perfect",
@@ -164,18 +179,16 @@ class AgentNode:
         if math.prod(self.msg_shape) != actor.msg_dim:
             raise ValueError(f"message shape {self.msg_shape} does not hold {actor.msg_dim} "
                              "floats")
-        self.codec = codec
-        self._publish = publish
-        self.dtype = dtype
         self.deterministic = bool(deterministic)
         self.rng = np.random.default_rng(seed)
-        self.kind = k = codec.Kind
-        # the policy's own observation size (4, or 6 with world.observe_position)
-        self._control_shapes = {k.OBSERVATION: (actor.obs_dim,), k.DL_END: (0,), k.RESET: (0,),
-                                k.SHUTDOWN: (0,)}
+        # what each kind of event carries; the observation has the policy's own size (4, or 6
+        # with world.observe_position)
+        self._shapes = {"observation": (actor.obs_dim,), "downlink": self.msg_shape,
+                        "dl_end": (0,), "reset": (0,), "shutdown": (0,)}
+        self._handlers = {"observation": self._on_observation, "downlink": self._on_downlink,
+                          "dl_end": self._on_dl_end, "reset": self._on_reset,
+                          "shutdown": self._on_shutdown}
         self.stopped = False
-        self.drops: dict[str, int] = {}
-        self.published = 0
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -200,92 +213,63 @@ class AgentNode:
         """True while no m^n was ever received this episode (the zero message is used)."""
         return self.m_round < 0
 
+    @property
+    def waiting(self) -> bool:
+        """The agent never waits on a clock (only the helper does)."""
+        return False
+
+    def poll(self) -> list:
+        return []
+
     # ------------------------------------------------------------------ input
-    def handle(self, channel: str, payload: bytes, key: str = "") -> None:
-        """Process one incoming message; never raises for bad input."""
-        try:
-            if channel == "dl":
-                self._on_downlink(payload, key)
-            elif channel == "ctl":
-                self._on_control(payload, key)
-            else:
-                self._drop(key, "channel", payload)
-        except Exception as exc:  # noqa: BLE001 - a node survives any input
-            self._drop(key, drop_reason(exc), payload)
-
-    def _decode(self, payload, key, kind, shape=None):
-        try:
-            msg = self.codec.decode(payload, expect_kind=kind, expect_shape=shape)
-        except ValueError as exc:  # WireError
-            self._drop(key, drop_reason(exc), payload)
-            return None
-        return msg
-
-    def _on_control(self, payload: bytes, key: str) -> None:
-        msg = self._decode(payload, key, None)
-        if msg is None:
-            return
-        k = self.kind
-        shape = self._control_shapes.get(msg.kind)
+    def handle(self, event: Event) -> list:
+        """Process one event; returns what to send, or one :class:`Drop`."""
+        shape = self._shapes.get(event.kind)
         if shape is None:
-            self._drop(key, "kind", payload)
-        elif msg.array.shape != shape:
-            self._drop(key, "shape", payload)
-        elif msg.receiver != self.uav or msg.sender != self.codec.EMULATOR:
-            self._drop(key, "address", payload)
-        elif msg.kind == k.OBSERVATION:
-            self._on_observation(msg, key, payload)
-        elif msg.kind == k.DL_END:
-            if msg.round != self.round:
-                self._drop(key, "late", payload)
-            else:
-                self._act(msg.t_sim_s)
-        elif msg.kind == k.RESET:
-            self.reset()
-        else:
-            self.stopped = True
+            return [Drop("kind")]
+        if event.array.shape != shape:
+            return [Drop("shape")]
+        return self._handlers[event.kind](event)
 
-    def _on_observation(self, msg, key, payload) -> None:
-        if msg.round <= self.round:
-            self._drop(key, "late", payload)
-            return
-        self.round, self.t_round_s = msg.round, msg.t_sim_s
-        self.x = self.actor.embed(msg.array)
+    def _on_observation(self, ev: Event) -> list:
+        if ev.round <= self.round:
+            return [Drop("late")]
+        self.round, self.t_round_s = ev.round, ev.t_sim_s
+        self.x = self.actor.embed(ev.array)
         if not self.radio:  # nothing to send, nothing to wait for: act on the own state
-            self._act(msg.t_sim_s)
-            return
-        data = self.codec.encode(self.x, kind=self.kind.UPLINK, sender=self.uav,
-                                 receiver=self.codec.HELPER, round=msg.round,
-                                 t_sim_s=msg.t_sim_s, dtype=self.dtype)
-        self._send("ul", data)
+            return self._act(ev.t_sim_s)
+        return [Send("ul", self.uav, self.x, ev.round, ev.t_sim_s)]
 
-    def _on_downlink(self, payload: bytes, key: str) -> None:
-        msg = self._decode(payload, key, self.kind.DOWNLINK, self.msg_shape)
-        if msg is None:
-            return
-        if msg.receiver != self.uav or msg.sender != self.codec.HELPER:
-            self._drop(key, "address", payload)
-            return
-        if msg.round != self.round or self.acted_round == self.round:
-            self._drop(key, "late", payload)
-            return
-        self.m = msg.array.reshape(-1)
+    def _on_downlink(self, ev: Event) -> list:
+        if ev.round != self.round or self.acted_round == self.round:
+            return [Drop("late")]
+        self.m = ev.array.reshape(-1)
         if self.m_first is None:
             self.m_first = self.m.copy()
-        self.m_round = msg.round
-        self._act(msg.t_sim_s)
+        self.m_round = ev.round
+        return self._act(ev.t_sim_s)
+
+    def _on_dl_end(self, ev: Event) -> list:
+        if ev.round != self.round:
+            return [Drop("late")]
+        return self._act(ev.t_sim_s)
+
+    def _on_reset(self, ev: Event) -> list:
+        self.reset()
+        return []
+
+    def _on_shutdown(self, ev: Event) -> list:
+        self.stopped = True
+        return []
 
     # ------------------------------------------------------------------ output
-    def _act(self, t_sim_s: float) -> None:
+    def _act(self, t_sim_s: float) -> list:
         if self.x is None or self.acted_round == self.round:
-            return
+            return []
         self.acted_round = self.round
         self.action = self.actor.act(self.x, self.head_message(), self.deterministic,
                                      self.rng)
-        data = self.codec.encode(self.action, kind=self.kind.ACTION, sender=self.uav,
-                                 receiver=self.codec.EMULATOR, round=self.round,
-                                 t_sim_s=t_sim_s)
-        self._send("act", data)
+        return [Send("act", self.uav, self.action, self.round, t_sim_s)]
 
     def head_message(self) -> np.ndarray:
         """What the head reads in place of the held m^n (``ablation``, module docstring)."""
@@ -294,21 +278,3 @@ class AgentNode:
         if self.ablation == "frozen" and self.m_first is not None:
             return self.m_first
         return self.m
-
-    def _send(self, channel: str, data: bytes) -> None:
-        self._publish(channel, data, self.uav)
-        self.published += 1
-
-    def _drop(self, key: str, reason: str, payload) -> None:
-        self.drops[reason] = self.drops.get(reason, 0) + 1
-        try:
-            size = len(payload)
-        except TypeError:
-            size = 0
-        report = {"node": self.name, "key": str(key), "reason": reason, "bytes": size,
-                  "round": self.round}
-        try:
-            self._publish("drop", json.dumps(report).encode(), self.uav)
-        except Exception:  # noqa: BLE001 - reporting must not take the node down
-            pass
-

@@ -34,7 +34,7 @@ import torch
 
 from cosim import scenario as S
 from cosim.policy import Policy
-from cosim.runtime.runtime import Runtime, RuntimeOptions
+from cosim.runtime import Runtime, RuntimeOptions
 
 MODES = ("direct", "threads", "processes")
 

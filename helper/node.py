@@ -1,41 +1,64 @@
-"""The helper node: the base-station side of the co-simulation transport.
+"""The helper node: the base-station side, as a state machine (no bytes, no transport).
 
 The helper holds the latest embedding x^m it received from every UAV (stale fallback: a UAV
 whose uplink was aborted or lost keeps its older x^m; a UAV never heard from counts as zeros).
-When the orchestrator says the uplink phase of round k is over (an ``UL_END`` frame carrying
+When the orchestrator says the uplink phase of round k is over (an ``ul_end`` event carrying
 the mask of the UAVs delivered in round k and the mask of the UAVs still flying), it computes
 every m^n in *one* batched call of the policy message module with the flying mask (landed UAVs
-are silent: their held x^m enters nobody's message), publishes one ``DOWNLINK`` frame per
-flying UAV on channel ``"dl"`` and, if asked, the attention scores as one ``ATTENTION`` frame
-on channel ``"att"``. A flying UAV whose uplink was not delivered is *stale*: its held x^m is
-used. An ``UL_END`` of shape ``(N,)`` (delivered mask only) means every UAV flies.
+are silent: their held x^m enters nobody's message), and returns one downlink per flying UAV
+on channel ``"dl"`` and, if asked, the attention scores on channel ``"att"``. A flying UAV
+whose uplink was not delivered is *stale*: its held x^m is used. An ``ul_end`` of shape
+``(N,)`` (delivered mask only) means every UAV flies.
 
-zenoh does not order messages across different keys: ``UL_END`` (on the helper's control key)
+zenoh does not order messages across different keys: ``ul_end`` (on the helper's control key)
 can overtake the forwarded uplinks (on ``ul/rx/<n>``) it announces. The helper then waits for
 the announced uplinks -- computing as soon as the last one arrives -- and, should one never
 come, computes with what it holds once :meth:`HelperNode.poll` finds ``wait_s`` passed.
 
-Like the agent node it knows neither zenoh nor the codec module: ``codec`` (``cosim.net.wire``)
-and ``publish(channel, payload, uav)`` are injected; :meth:`HelperNode.handle` takes the bytes
-of one message and the channel it arrived on (``"ul"`` or ``"ctl"``) and never raises.
+Like the agent node it knows neither zenoh nor the wire format: :meth:`HelperNode.handle`
+takes one :class:`Event` (decoded and address-checked by the node host in ``cosim.net``) and
+returns :class:`Send` entries, or one :class:`Drop` for an event it refuses (``kind``,
+``shape``, ``late``); it never raises for an event it refuses.
 """
 
 from __future__ import annotations
 
-import json
-from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-__all__ = ["HelperNode"]
-
-Publish = Callable[[str, bytes, "int | None"], None]
+__all__ = ["Drop", "Event", "HelperNode", "Send"]
 
 
-def _reason(exc: BaseException) -> str:
-    reason = getattr(exc, "reason", None)
-    return reason if isinstance(reason, str) and reason else type(exc).__name__
+@dataclass(frozen=True)
+class Event:
+    """One frame for the helper: ``kind`` (``uplink``, ``ul_end``, ``reset``, ``shutdown``),
+    its sender (the UAV of an uplink), round, send time and float32 array."""
+
+    kind: str
+    round: int
+    t_sim_s: float
+    array: np.ndarray
+    sender: int = 0
+
+
+@dataclass(frozen=True)
+class Send:
+    """A frame to send: on ``channel`` (``"dl"``: m^n for UAV ``uav``; ``"att"``: scores)."""
+
+    channel: str
+    uav: int | None
+    array: np.ndarray
+    round: int
+    t_sim_s: float
+
+
+@dataclass(frozen=True)
+class Drop:
+    """The event was refused: ``reason`` is ``kind``, ``shape`` or ``late``."""
+
+    reason: str
 
 
 class HelperNode:
@@ -45,9 +68,9 @@ class HelperNode:
     ``flying (N,)`` bool returning
     ``(m (N, msg_dim), scores (N, H, N) or None)`` -- e.g. ``bank["policy"]`` of a
     ``helper.HelperBank``. ``msg_shape``: the wire shape of one m^n (``(msg_dim,)``, or
-    ``(N - 1, embed_dim)`` for Vanilla). ``dtype``: wire dtype of the messages.
-    ``send_attention``: also publish the scores (for the trace); a ``RESET`` frame of shape
-    ``(1,)`` sets it for the episode it starts (1.0: on, 0.0: off).
+    ``(N - 1, embed_dim)`` for Vanilla). ``send_attention``: also send the scores (for the
+    trace); a ``reset`` event of shape ``(1,)`` sets it for the episode it starts (1.0: on,
+    0.0: off). ``clock``: wall seconds (``time.perf_counter``), for ``wait_s``.
     """
 
     name = "helper"
@@ -58,10 +81,7 @@ class HelperNode:
         message_fn,
         msg_shape: tuple[int, ...],
         *,
-        codec,
-        publish: Publish,
         embed_dim: int = 63,
-        dtype: str = "float32",
         send_attention: bool = False,
         wait_s: float = 0.5,
         clock=None,
@@ -70,10 +90,6 @@ class HelperNode:
         self.message_fn = message_fn
         self.msg_shape = tuple(int(s) for s in msg_shape)
         self.embed_dim = int(embed_dim)
-        self.codec = codec
-        self.kind = codec.Kind
-        self._publish = publish
-        self.dtype = dtype
         self.send_attention = bool(send_attention)
         self.wait_s = float(wait_s)
         if clock is None:
@@ -81,8 +97,11 @@ class HelperNode:
 
             clock = time.perf_counter
         self.clock = clock
+        self._shapes = {"uplink": ((self.embed_dim,),), "ul_end": ((self.n,), (2, self.n)),
+                        "reset": ((0,), (1,)), "shutdown": ((0,),)}
+        self._handlers = {"uplink": self._on_uplink, "ul_end": self._on_ul_end,
+                          "reset": self._on_reset, "shutdown": self._on_shutdown}
         self.stopped = False
-        self.drops: dict[str, int] = {}
         self.missing = 0  # UL_END said "delivered" but the bytes were not here (never expected)
         self.computed = 0
         self.last_scores: np.ndarray | None = None
@@ -96,80 +115,64 @@ class HelperNode:
         # (round, t_sim_s, delivered mask, flying mask, wall deadline) awaiting uplinks
         self.pending = None
 
+    @property
+    def waiting(self) -> bool:
+        """True while a round waits for announced uplinks (call :meth:`poll` soon)."""
+        return self.pending is not None
+
     # ------------------------------------------------------------------ input
-    def handle(self, channel: str, payload: bytes, key: str = "") -> None:
-        try:
-            if channel == "ul":
-                self._on_uplink(payload, key)
-            elif channel == "ctl":
-                self._on_control(payload, key)
-            else:
-                self._drop(key, "channel", payload)
-        except Exception as exc:  # noqa: BLE001 - the helper survives any input
-            self._drop(key, _reason(exc), payload)
+    def handle(self, event: Event) -> list:
+        """Process one event; returns what to send, or one :class:`Drop`."""
+        shapes = self._shapes.get(event.kind)
+        if shapes is None:
+            return [Drop("kind")]
+        if event.array.shape not in shapes:
+            return [Drop("shape")]
+        return self._handlers[event.kind](event)
 
-    def _on_uplink(self, payload: bytes, key: str) -> None:
-        try:
-            msg = self.codec.decode(payload, expect_kind=self.kind.UPLINK,
-                                    expect_shape=(self.embed_dim,))
-        except ValueError as exc:
-            self._drop(key, _reason(exc), payload)
-            return
-        n = msg.sender
-        if msg.receiver != self.codec.HELPER or not 0 <= n < self.n:
-            self._drop(key, "address", payload)
-            return
-        if msg.round <= self.round or msg.round < self.x_round[n]:
-            self._drop(key, "late", payload)
-            return
-        self.x[n] = msg.array
-        self.x_round[n] = msg.round
+    def _on_uplink(self, ev: Event) -> list:
+        n = ev.sender
+        if ev.round <= self.round or ev.round < self.x_round[n]:
+            return [Drop("late")]
+        self.x[n] = ev.array
+        self.x_round[n] = ev.round
         p = self.pending
-        if p is not None and msg.round == p[0] and not (p[2] & (self.x_round != p[0])).any():
-            self._compute(*p[:4])
+        if p is not None and ev.round == p[0] and not (p[2] & (self.x_round != p[0])).any():
+            return self._compute(*p[:4])
+        return []
 
-    def _on_control(self, payload: bytes, key: str) -> None:
-        try:
-            msg = self.codec.decode(payload)
-        except ValueError as exc:
-            self._drop(key, _reason(exc), payload)
-            return
-        k = self.kind
-        shapes = {k.UL_END: ((self.n,), (2, self.n)), k.RESET: ((0,), (1,)), k.SHUTDOWN: ((0,),)}
-        if msg.kind not in shapes:
-            self._drop(key, "kind", payload)
-        elif msg.array.shape not in shapes[msg.kind]:
-            self._drop(key, "shape", payload)
-        elif msg.sender != self.codec.EMULATOR or msg.receiver != self.codec.HELPER:
-            self._drop(key, "address", payload)
-        elif msg.kind == k.UL_END:
-            if msg.round <= self.round:
-                self._drop(key, "late", payload)
-                return
-            if self.pending is not None:  # a newer round overtook: finish the older one
-                self._compute(*self.pending[:4])
-            delivered, flying = _masks(msg.array)
-            if (delivered & (self.x_round != msg.round)).any():
-                self.pending = (msg.round, msg.t_sim_s, delivered, flying,
-                                self.clock() + self.wait_s)
-            else:
-                self._compute(msg.round, msg.t_sim_s, delivered, flying)
-        elif msg.kind == k.RESET:
-            self.reset()
-            if msg.array.shape == (1,):  # the episode's setting: publish attention scores?
-                self.send_attention = bool(msg.array[0] > 0.5)
-        else:
-            self.stopped = True
+    def _on_ul_end(self, ev: Event) -> list:
+        if ev.round <= self.round:
+            return [Drop("late")]
+        out = []
+        if self.pending is not None:  # a newer round overtook: finish the older one
+            out = self._compute(*self.pending[:4])
+        delivered, flying = _masks(ev.array)
+        if (delivered & (self.x_round != ev.round)).any():
+            self.pending = (ev.round, ev.t_sim_s, delivered, flying, self.clock() + self.wait_s)
+            return out
+        return out + self._compute(ev.round, ev.t_sim_s, delivered, flying)
 
-    def poll(self) -> None:
+    def _on_reset(self, ev: Event) -> list:
+        self.reset()
+        if ev.array.shape == (1,):  # the episode's setting: send attention scores?
+            self.send_attention = bool(ev.array[0] > 0.5)
+        return []
+
+    def _on_shutdown(self, ev: Event) -> list:
+        self.stopped = True
+        return []
+
+    def poll(self) -> list:
         """Compute a pending round whose announced uplinks did not all come within wait_s."""
         p = self.pending
         if p is not None and self.clock() >= p[4]:
-            self._compute(*p[:4])
+            return self._compute(*p[:4])
+        return []
 
     # ------------------------------------------------------------------ compute
     def _compute(self, rnd: int, t_sim_s: float, delivered: np.ndarray,
-                 flying: np.ndarray) -> None:
+                 flying: np.ndarray) -> list:
         self.pending = None
         self.round = rnd
         self.missing += int(np.count_nonzero(delivered & (self.x_round != rnd)))
@@ -177,31 +180,13 @@ class HelperNode:
             m, scores = self.message_fn(torch.from_numpy(self.x), torch.from_numpy(flying))
         m = m.numpy()
         self.computed += 1
-        enc = self.codec.encode
-        for n in np.flatnonzero(flying).tolist():  # a landed UAV gets no downlink
-            data = enc(m[n].reshape(self.msg_shape), kind=self.kind.DOWNLINK,
-                       sender=self.codec.HELPER, receiver=n, round=rnd, t_sim_s=t_sim_s,
-                       dtype=self.dtype)
-            self._publish("dl", data, n)
+        out = [Send("dl", n, m[n].reshape(self.msg_shape), rnd, t_sim_s)
+               for n in np.flatnonzero(flying).tolist()]  # a landed UAV gets no downlink
         if scores is not None:
             self.last_scores = scores.numpy()
             if self.send_attention:
-                data = enc(self.last_scores, kind=self.kind.ATTENTION, sender=self.codec.HELPER,
-                           receiver=self.codec.EMULATOR, round=rnd, t_sim_s=t_sim_s)
-                self._publish("att", data, None)
-
-    def _drop(self, key: str, reason: str, payload) -> None:
-        self.drops[reason] = self.drops.get(reason, 0) + 1
-        try:
-            size = len(payload)
-        except TypeError:
-            size = 0
-        report = {"node": self.name, "key": str(key), "reason": reason, "bytes": size,
-                  "round": self.round}
-        try:
-            self._publish("drop", json.dumps(report).encode(), None)
-        except Exception:  # noqa: BLE001
-            pass
+                out.append(Send("att", None, self.last_scores, rnd, t_sim_s))
+        return out
 
 
 def _masks(array: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

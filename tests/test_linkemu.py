@@ -5,13 +5,8 @@ import pytest
 
 import netmodel as nm
 from cosim import scenario as S
-from cosim.link.emulator import (
-    FixedRateChannel,
-    HeldCopies,
-    LinkEmulator,
-    RadioChannel,
-    make_transfers,
-)
+from cosim.link.channel import FixedRateChannel, RadioChannel
+from cosim.link.emulator import HeldCopies, LinkEmulator, make_transfers
 
 
 def test_phase_times_and_aborts_by_hand():

@@ -16,7 +16,7 @@ import torch
 
 from agents.node import ActorWeights
 from cosim import scenario as S
-from cosim.link.emulator import FixedRateChannel, LinkState
+from cosim.link.channel import FixedRateChannel, LinkState
 from cosim.net import wire
 from cosim.net.session import (
     Liveliness,
@@ -26,7 +26,7 @@ from cosim.net.session import (
     wait_matching,
 )
 from cosim.policy import Policy
-from cosim.runtime.runtime import Runtime, RuntimeOptions
+from cosim.runtime import Runtime, RuntimeOptions
 from cosim.trace.reader import read_trace
 
 SMOKE = S.builtin_path("smoke")
@@ -188,11 +188,12 @@ def test_zenoh_round_trip_carries_the_exact_bytes():
     opts = RuntimeOptions(listen=(listen,))
     with Runtime(scn, pol, options=opts, channel=FixedRateChannel(10_000)) as rt:
         sent, seen = [], []
-        agent, helper = rt.node("uav2"), rt.node("helper")
-        pub, handle = agent._publish, helper.handle
-        agent._publish = lambda ch, data, uav=None: (sent.append((ch, data)), pub(ch, data, uav))
-        helper.handle = lambda ch, data, key="": (seen.append((ch, key, data)),
-                                                  handle(ch, data, key))
+        # the node hosts: what agent 2 sends, what the helper receives (bytes)
+        agent, helper = rt.bus.threads.host("uav2"), rt.bus.threads.host("helper")
+        pub, receive = agent.publish, helper.receive
+        agent.publish = lambda ch, data, uav=None: (sent.append((ch, data)), pub(ch, data, uav))
+        helper.receive = lambda ch, key, data: (seen.append((ch, key, data)),
+                                                receive(ch, key, data))
         # an outside observer on the hub sees both crossings of every uplink
         assert rt.endpoint != listen
         obs = open_client(listen)
@@ -429,7 +430,7 @@ def test_late_downlink_switches_the_action_later_inside_the_interval():
     assert all(r["switch_s"] is None for r in res.records if r["direction"] == "ul")
     # the same plant stepped by hand with these switch times gives the same positions...
     from cosim.plant.world import World
-    from cosim.runtime.runtime import episode_seed
+    from cosim.runtime import episode_seed
 
     def replay(switch):
         w = World(scn.world, n_envs=1)
@@ -511,36 +512,28 @@ def test_landed_uavs_are_silent_and_hold_no_round(transport, tmp_path):
         spent = sum(10 ** ((r["tx_power_dbm"] - 30) / 10) * r["airtime_s"] for r in mine)
         assert res.energy_j[m].sum() == pytest.approx(spent)
     assert res.lost == {"ul": 0, "dl": 0, "act": 0, "att": 0}
-    assert helper.drops == {} and helper.missing == 0
+    assert res.drops == {} and helper.missing == 0
 
 
 def test_helper_leaves_landed_uavs_out_of_every_message():
     # UL_END (2, N): delivered and flying. UAV 2 landed: its held x enters no message and it
     # gets no downlink; UAV 1 is flying but stale (its held x is used).
     pol = _policy("mha3")
-    sent = []
-    from helper.node import HelperNode
+    from helper.node import Drop, Event, HelperNode
 
-    node = HelperNode(3, pol.helper["policy"], (pol.agents.msg_dim,), codec=wire,
-                      publish=lambda ch, data, uav=None: sent.append((ch, data)))
+    node = HelperNode(3, pol.helper["policy"], (pol.agents.msg_dim,))
     x = torch.randn(3, 63, generator=torch.Generator().manual_seed(3))
 
-    def uplink(n, k):
-        node.handle("ul", wire.encode(x[n].numpy(), kind=wire.Kind.UPLINK, sender=n,
-                                      receiver=wire.HELPER, round=k, t_sim_s=0.0))
+    def uplink(n, k):  # nothing to send before the UL_END
+        assert node.handle(Event("uplink", k, 0.0, x[n].numpy(), sender=n)) == []
     for n in range(3):  # round 0: everyone delivered and flying (the older (N,) mask)
         uplink(n, 0)
-    node.handle("ctl", wire.encode(np.ones(3, np.float32), kind=wire.Kind.UL_END,
-                                   sender=wire.EMULATOR, receiver=wire.HELPER, round=0,
-                                   t_sim_s=0.1))
-    assert len([ch for ch, _ in sent if ch == "dl"]) == 3
-    sent.clear()
+    sent = node.handle(Event("ul_end", 0, 0.1, np.ones(3, np.float32)))
+    assert [s.channel for s in sent] == ["dl"] * 3
     uplink(0, 1)  # round 1: UAV 0 delivered, UAV 1 stale, UAV 2 landed
     masks = np.array([[1, 0, 0], [1, 1, 0]], np.float32)
-    node.handle("ctl", wire.encode(masks, kind=wire.Kind.UL_END, sender=wire.EMULATOR,
-                                   receiver=wire.HELPER, round=1, t_sim_s=0.2))
-    dl = [wire.decode(d) for ch, d in sent if ch == "dl"]
-    assert [m.receiver for m in dl] == [0, 1] and node.drops == {}
+    dl = node.handle(Event("ul_end", 1, 0.2, masks))
+    assert [s.uav for s in dl] == [0, 1] and not any(isinstance(s, Drop) for s in dl)
     with torch.no_grad():
         want, _ = pol.helper["policy"](x, torch.tensor([True, True, False]))
         everyone, _ = pol.helper["policy"](x, torch.tensor([True, True, True]))
@@ -643,7 +636,6 @@ def test_crossing_observations_and_per_uav_destinations(tmp_path):
     with Runtime(scn, pol, options=RuntimeOptions(transport="direct"),
                  channel=FixedRateChannel(10_000)) as rt:
         res = rt.run_episode(0, max_rounds=3, trace_path=tmp_path / "c.mcap")
-        assert rt.node("uav0").drops == {}
         dest = rt._ep.world.destination[0].double().numpy()
     assert res.lost == {"ul": 0, "dl": 0, "act": 0, "att": 0} and res.drops == {}
     _, scene = read_trace(tmp_path / "c.mcap", ["/uav/poses"])["/uav/poses"][0]

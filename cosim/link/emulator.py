@@ -1,4 +1,8 @@
-"""The SimPy link emulator: times every transfer from its bits and the link rate.
+"""The SimPy link emulator: the radio of a run as one object.
+
+It times every transfer from its bits and the link rate, and keeps the radio's books: what
+each receiver holds (and so the age of the information it uses) and the energy each UAV's
+links spent, per direction.
 
 One phase (all uplinks of a round, or all downlinks) runs its transfers in parallel, one per
 UAV-helper pair on orthogonal bands (the paper). A transfer of `timed_bits` at rate R takes
@@ -10,6 +14,7 @@ delivery callback lets the orchestrator forward the real bytes at the simulated 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -17,77 +22,11 @@ import numpy as np
 import simpy
 
 import netmodel as nm
+from cosim.link.channel import LinkState
 
+__all__ = ["Transfer", "PhaseResult", "make_transfers", "HeldCopies", "LinkEmulator"]
 
-@dataclass(frozen=True)
-class LinkState:
-    """Channel of every UAV at one instant, arrays of shape (N,)."""
-
-    rate_bps: np.ndarray
-    pathloss_db: np.ndarray
-    snr_db: np.ndarray
-    los: np.ndarray
-
-
-class RadioChannel:
-    """UMi-AV channel between UAVs at `altitude_m` and the base station of a scenario."""
-
-    def __init__(self, radio, altitude_m: float, rng: np.random.Generator):
-        self.radio = radio
-        self.altitude_m = float(altitude_m)
-        self.rng = rng
-        self._bs = np.asarray(radio.bs_position_m, dtype=float)
-
-    @property
-    def deterministic(self) -> bool:
-        """True when the path loss depends on the positions only (no LoS or shadowing draws)."""
-        return self.radio.los_model != "probabilistic" and not self.radio.shadowing
-
-    def _pathloss(self, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pos = np.asarray(positions_m, dtype=float)
-        key = None
-        if self.deterministic:  # same positions, same loss: skip the TR formulas
-            key = pos.tobytes()
-            cached = getattr(self, "_cache", None)
-            if cached is not None and cached[0] == key:
-                return cached[1], cached[2]
-        d2d = np.linalg.norm(pos[..., :2] - self._bs, axis=-1)
-        r = self.radio
-        pl, los = nm.link_pathloss_db(
-            r.los_model, d2d, self.altitude_m, r.bs_height_m, r.carrier_ghz,
-            shadowing=r.shadowing, rng=self.rng,
-        )
-        pl = np.atleast_1d(pl)
-        los = np.broadcast_to(np.atleast_1d(los), pl.shape).copy()
-        if key is not None:
-            self._cache = (key, pl, los)
-        return pl, los
-
-    def state(self, positions_m: np.ndarray, power_dbm: float) -> LinkState:
-        pl, los = self._pathloss(positions_m)
-        r = self.radio
-        return LinkState(
-            rate_bps=np.atleast_1d(nm.rate_bps(power_dbm, pl, r.bandwidth_hz, r.noise_dbm_per_hz)),
-            pathloss_db=pl,
-            snr_db=np.atleast_1d(nm.snr_db(power_dbm, pl, r.bandwidth_hz, r.noise_dbm_per_hz)),
-            los=los,
-        )
-
-
-class FixedRateChannel:
-    """A channel with the same rate for every UAV, for tests and what-if studies."""
-
-    def __init__(self, rate_bps: float):
-        self.rate = float(rate_bps)
-
-    def state(self, positions_m: np.ndarray, power_dbm: float) -> LinkState:
-        n = len(positions_m)
-        return LinkState(
-            rate_bps=np.full(n, self.rate),
-            pathloss_db=np.full(n, np.nan),
-            snr_db=np.full(n, np.nan),
-            los=np.ones(n, dtype=bool),
-        )
+DIRECTIONS = ("ul", "dl")  # the columns of LinkEmulator.energy_j
 
 
 @dataclass
@@ -191,10 +130,20 @@ def make_transfers(
 
 
 class LinkEmulator:
-    """Runs phases of parallel transfers on a SimPy clock that only moves forward."""
+    """Runs phases of parallel transfers on a SimPy clock that only moves forward.
 
-    def __init__(self, env: simpy.Environment | None = None):
+    With ``n`` UAVs and a ``channel`` (``state(positions_m, power_dbm) -> LinkState``) it is
+    the run's radio: :meth:`exchange` times one direction's transfers from the channel at the
+    UAVs' positions and records what each receiver holds; :meth:`settle` books the age of the
+    information used and the energy spent (:attr:`energy_j`, (N, 2): uplink, downlink).
+    """
+
+    def __init__(self, n: int = 0, channel=None, env: simpy.Environment | None = None):
         self.env = env or simpy.Environment()
+        self.channel = channel
+        # what the helper holds per UAV ("ul") and what each agent holds ("dl")
+        self.held = {d: HeldCopies(n) for d in DIRECTIONS}
+        self.energy_j = np.zeros((n, len(DIRECTIONS)))
 
     @property
     def now(self) -> float:
@@ -238,10 +187,47 @@ class LinkEmulator:
                     on_deliver(t)
         return done
 
+    def exchange(self, direction: str, round_index: int, positions_m: np.ndarray,
+                 frames: dict, tx_power_dbm: float, max_delay_s: float, timed: str,
+                 generated_at_s: float,
+                 forward: Callable[[Transfer], None] | None = None) -> list[Transfer]:
+        """One phase of ``direction`` (``"ul"``, ``"dl"``) in round ``round_index``.
+
+        ``frames``: {uav: (payload_bits, header_bits, bytes)}, the frames received for the
+        link. The channel is drawn once, at ``positions_m``, for ``tx_power_dbm``. Each
+        delivered transfer is handed to ``forward`` at its simulated delivery time, where its
+        receiver now holds information made at ``generated_at_s``."""
+        uavs = sorted(frames)
+        transfers = make_transfers(
+            direction, round_index, self.channel.state(positions_m, tx_power_dbm),
+            [frames[m][0] for m in uavs], [frames[m][1] for m in uavs], tx_power_dbm,
+            max_delay_s, timed, uavs=uavs, payloads=[frames[m][2] for m in uavs])
+        held = self.held[direction]
+
+        def deliver(t: Transfer) -> None:
+            if forward is not None:
+                forward(t)
+            held.deliver(t.uav, b"", generated_at_s, t.t_deliver_s)
+
+        self.run_phase(transfers, deliver)
+        return transfers
+
+    def settle(self, transfers: list[Transfer], used_at_s: float) -> None:
+        """Book the transfers of one phase: the age of the information each receiver holds
+        at ``used_at_s`` (inf where it never held any) and the energy each spent."""
+        ages = {d: self.held[d].age_s(used_at_s) for d in {t.direction for t in transfers}}
+        for t in transfers:
+            t.age_s = _age(ages[t.direction][t.uav])
+            self.energy_j[t.uav, DIRECTIONS.index(t.direction)] += t.energy_j
+
     def advance_to(self, t_s: float) -> None:
         """Move the clock to t_s (the end of the control interval)."""
         if t_s > self.now:
             self.env.run(until=t_s)
+
+
+def _age(a: float) -> float:
+    return float(a) if math.isfinite(a) else math.inf
 
 
 class HeldCopies:

@@ -1,69 +1,49 @@
-"""Hosting the agent and helper nodes on zenoh, in a thread or in their own OS process.
+"""The node host: the only place where a node's bytes are handled.
 
-:class:`NodeRunner` gives one node (``agents.node.AgentNode`` or ``helper.node.HelperNode``)
-its own zenoh *client* session connected to the emulator's hub, subscribes it to its input
-keys, publishes what it sends, and calls ``node.handle(channel, payload, key)`` from its own
-thread (never from a zenoh callback, which only queues). Startup order, as the transport
-requires: publishers (waiting until the hub's inbox matches them), then subscribers, then the
-liveliness token ``alive/<node>``; the orchestrator starts the first round only once it sees
-every token.
+A node (``agents.node.AgentNode``, ``helper.node.HelperNode``) is a state machine of typed
+events. :class:`NodeHost` sits between it and a transport: for every frame that arrives on one
+of the node's channels it decodes and validates the bytes once (the wire format, the kinds the
+channel carries, the sender and receiver the node's keys name), hands the node one event,
+encodes what the node returns with the node's own header fields and publishes it, and turns
+every refusal -- its own or the node's (wrong shape, late round) -- into a drop report on
+``drop/tx/<node>`` (docs/wire-format.md, "Drop reports"). It never raises for bad input.
 
-Transit measurement. Every put carries a 16-byte zenoh attachment ``<dd``: the sender's
-``time.perf_counter()`` at the put, and a *reported* transit (NaN if none): a node that
-received a forwarded message (hub -> node crossing, measured here on receipt) reports that
-crossing on its next message about the same UAV (the agent on its action, the helper on the
-downlink to that UAV). The orchestrator adds it to the crossing it measures itself (node ->
-hub) to get ``wall_transport_s`` of a transfer. ``perf_counter`` is CLOCK_MONOTONIC on Linux,
-comparable across processes of one host.
-
-Run as a program (``--processes``)::
-
-    python -m cosim.net --connect tcp/127.0.0.1:PORT --run-id RUN --policy P.pt \\
-        --node agent --uavs 0,1 [--dtype float16] [--stochastic --seed S] [--ablation zero]
-    python -m cosim.net --connect ... --run-id RUN --policy P.pt --node helper [--attention]
-
-The process loads the policy file itself, hosts the listed nodes (one session each) and exits
-on a ``SHUTDOWN`` frame, when the emulator's liveliness token disappears, or when its parent
-process is gone.
+The transport gives the host a ``publish(channel, payload, uav)`` function: the direct bus
+(``cosim.net.bus``) files the bytes in the orchestrator's inbox, a zenoh runner
+(``cosim.net.runner``) puts them on the node's publisher for ``(channel, uav)``.
 """
 
 from __future__ import annotations
 
-import argparse
-import math
-import os
-import queue
-import threading
+import json
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
-import zenoh
-
-from agents.node import ABLATIONS, ActorWeights, AgentNode
+from agents import node as agent_node
+from agents.node import ActorWeights, AgentNode
 from cosim.net import wire
 from cosim.net.keys import Keys
-from cosim.net.session import (
-    STAMP,
-    Liveliness,
-    declare_publisher,
-    open_client,
-    stamp,
-    subscribe,
-    wait_matching,
-)
+from helper import node as helper_node
 from helper.node import HelperNode
 
 __all__ = [
-    "NodeRunner",
-    "serve_many",
+    "NodePlan",
+    "NodeHost",
+    "Wiring",
+    "agent_wiring",
+    "helper_wiring",
+    "wiring_for",
+    "host_node",
     "msg_shape_for",
     "make_agent_node",
     "make_helper_node",
-    "agent_wiring",
-    "helper_wiring",
-    "main",
 ]
 
-_NAN = float("nan")
+Publish = Callable[[str, bytes, "int | None"], None]
+K = wire.Kind
+_ANY_UAV = -1  # an accepted sender: any UAV index below the run's N
+_DROPS = (agent_node.Drop, helper_node.Drop)
 
 
 def msg_shape_for(method: str, n_agents: int, msg_dim: int, embed_dim: int = 63) -> tuple:
@@ -73,11 +53,96 @@ def msg_shape_for(method: str, n_agents: int, msg_dim: int, embed_dim: int = 63)
     return (msg_dim,)
 
 
-Publish = Callable[[str, bytes, "int | None"], None]
+# ---------------------------------------------------------------------------- wiring
 
 
-def make_agent_node(policy, n: int, publish: Publish, *, dtype: str = "float32",
-                    deterministic: bool = True, seed: int | None = None,
+@dataclass(frozen=True)
+class Wiring:
+    """What one node receives and sends on which keys.
+
+    ``subs``: {key expression: channel}. ``accepts``: {channel: (kinds, sender, receiver)}
+    -- the frames a channel carries and who must have sent them to whom. ``pubs``:
+    {(channel, uav): key}. ``sends``: {channel: (kind, receiver or None for the UAV of the
+    send, timed radio link: sent in the run's wire dtype)}. ``report``: (channel received,
+    channel sent) -- a transit measured on receipt of the first is reported on the next send
+    of the second about the same UAV. ``uav``: the UAV of the node's drop reports.
+    """
+
+    name: str
+    sender: int
+    uav: int | None
+    n_uavs: int
+    subs: dict
+    accepts: dict
+    pubs: dict
+    sends: dict
+    report: tuple[str, str]
+
+
+def agent_wiring(keys: Keys, n: int, n_uavs: int) -> Wiring:
+    return Wiring(
+        name=f"uav{n}", sender=n, uav=n, n_uavs=n_uavs,
+        subs={keys.agent_ctl(n): "ctl", keys.dl_rx(n): "dl"},
+        accepts={"ctl": ({K.OBSERVATION, K.DL_END, K.RESET, K.SHUTDOWN}, wire.EMULATOR, n),
+                 "dl": ({K.DOWNLINK}, wire.HELPER, n)},
+        pubs={("ul", n): keys.ul_tx(n), ("act", n): keys.act_tx(n),
+              ("drop", n): keys.drop_tx(f"uav{n}")},
+        sends={"ul": (K.UPLINK, wire.HELPER, True), "act": (K.ACTION, wire.EMULATOR, False)},
+        report=("dl", "act"))
+
+
+def helper_wiring(keys: Keys, n_uavs: int) -> Wiring:
+    pubs: dict = {("dl", n): keys.dl_tx(n) for n in range(n_uavs)}
+    pubs[("att", None)] = keys.att_tx
+    pubs[("drop", None)] = keys.drop_tx("helper")
+    return Wiring(
+        name="helper", sender=wire.HELPER, uav=None, n_uavs=n_uavs,
+        subs={keys.ul_rx("*"): "ul", keys.helper_ctl: "ctl"},
+        accepts={"ul": ({K.UPLINK}, _ANY_UAV, wire.HELPER),
+                 "ctl": ({K.UL_END, K.RESET, K.SHUTDOWN}, wire.EMULATOR, wire.HELPER)},
+        pubs=pubs,
+        sends={"dl": (K.DOWNLINK, None, True), "att": (K.ATTENTION, wire.EMULATOR, False)},
+        report=("ul", "dl"))
+
+
+def wiring_for(keys: Keys, name: str, n_uavs: int) -> Wiring:
+    """The wiring of node ``name`` (``uav3``, ``helper``)."""
+    return helper_wiring(keys, n_uavs) if name == "helper" else agent_wiring(
+        keys, int(name[3:]), n_uavs)
+
+
+# ---------------------------------------------------------------------------- nodes
+
+
+@dataclass(frozen=True)
+class NodePlan:
+    """The nodes of one run and what they compute (not how they are transported).
+
+    ``policy``: a ``cosim.policy.Policy`` for ``n`` UAVs; ``radio``: a message of size > 0
+    (then there is a helper node); ``seed``: the scenario seed (agent n draws its stochastic
+    actions from ``seed * 100003 + n``); ``policy_path``: the policy's file, for node
+    processes that load it themselves (None: saved to a temporary file when needed).
+    """
+
+    policy: Any
+    n: int
+    radio: bool
+    dtype: str = "float32"
+    deterministic: bool = True
+    seed: int = 0
+    ablation: str = "perfect"
+    send_attention: bool = False
+    policy_path: str | None = None
+
+    @property
+    def names(self) -> list[str]:
+        return [f"uav{n}" for n in range(self.n)] + (["helper"] if self.radio else [])
+
+    def agent_seed(self, n: int) -> int:
+        return int(self.seed) * 100003 + n
+
+
+def make_agent_node(policy, n: int, *, deterministic: bool = True, seed: int | None = None,
                     ablation: str = "perfect") -> AgentNode:
     """Agent node n of ``policy`` (a ``cosim.policy.Policy``), its actor weights copied out;
     ``ablation``: the scenario's ``message.ablation``."""
@@ -85,220 +150,120 @@ def make_agent_node(policy, n: int, publish: Publish, *, dtype: str = "float32",
     return AgentNode(
         n, ActorWeights.from_agents(agents, n),
         msg_shape_for(policy.method, agents.n_agents, agents.msg_dim, agents.embed_dim),
-        codec=wire, publish=publish, dtype=dtype, deterministic=deterministic, seed=seed,
-        ablation=ablation,
+        deterministic=deterministic, seed=seed, ablation=ablation,
     )
 
 
-def make_helper_node(policy, publish: Publish, *, dtype: str = "float32",
-                     send_attention: bool = False) -> HelperNode:
+def make_helper_node(policy, *, send_attention: bool = False) -> HelperNode:
     agents = policy.agents
     return HelperNode(
         agents.n_agents, policy.helper["policy"],
         msg_shape_for(policy.method, agents.n_agents, agents.msg_dim, agents.embed_dim),
-        codec=wire, publish=publish, embed_dim=agents.embed_dim, dtype=dtype,
-        send_attention=send_attention,
+        embed_dim=agents.embed_dim, send_attention=send_attention,
     )
 
 
-def agent_wiring(keys: Keys, n: int):
-    """(subscriptions {key: channel}, publications {(channel, uav): key}, report map)."""
-    subs = {keys.agent_ctl(n): "ctl", keys.dl_rx(n): "dl"}
-    pubs = {("ul", n): keys.ul_tx(n), ("act", n): keys.act_tx(n),
-            ("drop", n): keys.drop_tx(f"uav{n}")}
-    return subs, pubs, ("dl", "act")
-
-
-def helper_wiring(keys: Keys, n_agents: int):
-    subs = {keys.ul_rx("*"): "ul", keys.helper_ctl: "ctl"}
-    pubs = {("dl", n): keys.dl_tx(n) for n in range(n_agents)}
-    pubs[("att", None)] = keys.att_tx
-    pubs[("drop", None)] = keys.drop_tx("helper")
-    return subs, pubs, ("ul", "dl")
-
-
-class NodeRunner:
-    """One node on its own zenoh client session; :meth:`serve` runs it until told to stop.
-
-    ``subs``: {key expression: channel}; ``pubs``: {(channel, uav): key}; ``report``:
-    (channel received, channel published) -- a transit measured on receipt of the first is
-    reported on the next put of the second for the same UAV.
-    """
-
-    def __init__(self, connect, keys: Keys, name: str, subs: dict, pubs: dict,
-                 report: tuple[str, str] | None = None, *, lease_ms: int | None = 1000,
-                 watch_hub: bool = False, inbox: queue.SimpleQueue | None = None):
-        self.connect = connect
-        self.keys = keys
-        self.name = name
-        self.subs = dict(subs)
-        self.pub_keys = dict(pubs)
-        self.report_from, self.report_to = report or (None, None)
-        self.lease_ms = lease_ms
-        self.watch_hub = watch_hub
-        self.node = None
-        self.session: zenoh.Session | None = None
-        self._q: queue.SimpleQueue = inbox if inbox is not None else queue.SimpleQueue()
-        self._pubs: dict = {}
-        self._subs: list = []
-        self._pending: dict = {}
-        self._live: Liveliness | None = None
-        self.stop_event = threading.Event()
-        self.callback_errors = 0
-
-    # ------------------------------------------------------------------ zenoh side
-    def _count_callback_error(self) -> None:  # zenoh thread
-        self.callback_errors += 1
-
-    def start(self, timeout_s: float = 10.0) -> None:
-        """Open the session, declare publishers (matched), subscribers, then the token."""
-        kwargs = {} if self.lease_ms is None else {"lease_ms": self.lease_ms}
-        self.session = open_client(self.connect, **kwargs)
-        for ck, key in self.pub_keys.items():
-            self._pubs[ck] = declare_publisher(self.session, key)
-        for ck, pub in self._pubs.items():
-            if not wait_matching(pub, timeout_s):
-                raise RuntimeError(f"{self.name}: nobody subscribes to {self.pub_keys[ck]}")
-        for key, channel in self.subs.items():
-            self._subs.append(subscribe(self.session, key, self._q, (self, channel),
-                                        self._count_callback_error))
-        self._live = Liveliness(self.session, self.keys, watch=self.watch_hub)
-        self._live.declare(self.name)
-
-    def publish(self, channel: str, payload: bytes, uav: int | None = None) -> None:
-        pub = self._pubs.get((channel, uav))
-        if pub is None:
-            return  # nothing wired for it (e.g. drop reports of a node run without them)
-        rep = self._pending.pop(uav, _NAN) if channel == self.report_to else _NAN
-        pub.put(payload, attachment=stamp(rep))
-
-    def _note_transit(self, channel, key, att, t_recv) -> None:
-        if channel != self.report_from or att is None or len(att) != STAMP.size:
-            return
-        t_put, _ = STAMP.unpack(att)
-        if not math.isfinite(t_put):
-            return
-        try:
-            uav = int(key.rsplit("/", 1)[1])
-        except ValueError:
-            return
-        self._pending[uav] = t_recv - t_put
-
-    # ------------------------------------------------------------------ node side
-    def process(self, item) -> None:
-        """Hand one queued sample (tagged ``(runner, channel)``) over."""
-        channel = item.tag[1]
-        self._note_transit(channel, item.key, item.attachment, item.t_wall)
-        self.node.handle(channel, item.payload, item.key)
-
-    def serve(self, poll_s: float = 0.25) -> None:
-        """Hand queued messages to the node until SHUTDOWN, :attr:`stop_event`, or (with
-        ``watch_hub``) the emulator's token vanishing / the parent process dying."""
-        serve_many([self], self._q, self.stop_event, poll_s)
-
-    def close(self) -> None:
-        for closer in ([self._live.close] if self._live else []) + \
-                [s.undeclare for s in self._subs] + \
-                ([self.session.close] if self.session is not None else []):
-            try:
-                closer()
-            except Exception:  # noqa: BLE001 - close the rest regardless
-                pass
-        self._subs = []
-
-
-def serve_many(runners: list[NodeRunner], q: queue.SimpleQueue, stop_event: threading.Event,
-               poll_s: float = 0.25) -> None:
-    """One thread serving the nodes of ``runners``, whose samples all arrive on ``q``.
-
-    Returns when every node has stopped (SHUTDOWN), ``stop_event`` is set, or -- for runners
-    with ``watch_hub`` -- the emulator's token vanished or the parent process is gone."""
-    parent = os.getppid()
-    hub_seen = False
-    watcher = next((r for r in runners if r.watch_hub), None)
-    pollers = [r.node.poll for r in runners if hasattr(r.node, "poll")]
-    while not stop_event.is_set() and not all(r.node.stopped for r in runners):
-        busy = any(getattr(r.node, "pending", None) is not None for r in runners)
-        try:
-            item = q.get(timeout=0.01 if busy else poll_s)
-        except queue.Empty:
-            for poll in pollers:
-                poll()
-            if watcher is not None:
-                alive = watcher._live.alive()
-                hub_seen = hub_seen or "emulator" in alive
-                if (hub_seen and "emulator" not in alive) or os.getppid() != parent:
-                    return
-            continue
-        item.tag[0].process(item)
-
-
-# ---------------------------------------------------------------------- process entry
-
-
-def _parse_uavs(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        if "-" in part:
-            a, b = part.split("-", 1)
-            out.extend(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cosim.net",
-                                 description="host uav-cosim agent or helper nodes")
-    ap.add_argument("--connect", required=True, help="the hub's endpoint")
-    ap.add_argument("--run-id", required=True)
-    ap.add_argument("--policy", required=True, help="policy file (.pt)")
-    ap.add_argument("--node", choices=("agent", "helper"), required=True)
-    ap.add_argument("--uavs", default="0", help="agent indices hosted here, e.g. 0,1 or 0-7")
-    ap.add_argument("--dtype", default="float32", choices=sorted(wire.DTYPES))
-    ap.add_argument("--attention", action="store_true", help="helper: publish the scores")
-    ap.add_argument("--stochastic", action="store_true", help="agents: sample actions")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--ablation", default="perfect", choices=ABLATIONS,
-                    help="agents: what the head reads in place of m^n (message.ablation)")
-    ap.add_argument("--lease-ms", type=int, default=1000)
-    ap.add_argument("--threads", type=int, default=1, help="torch threads")
-    args = ap.parse_args(argv)
-
-    import torch
-
-    from cosim.policy import Policy
-
-    torch.set_num_threads(max(1, args.threads))
-    policy = Policy.load(args.policy)
-    keys = Keys(args.run_id)
-    runners: list[NodeRunner] = []
-    inbox: queue.SimpleQueue = queue.SimpleQueue()  # one thread serves every node hosted here
-    if args.node == "helper":
-        subs, pubs, rep = helper_wiring(keys, policy.num_uavs)
-        r = NodeRunner(args.connect, keys, "helper", subs, pubs, rep, lease_ms=args.lease_ms,
-                       watch_hub=True, inbox=inbox)
-        r.node = make_helper_node(policy, r.publish, dtype=args.dtype,
-                                  send_attention=args.attention)
-        runners.append(r)
+def host_node(plan: NodePlan, keys: Keys, name: str, publish: Publish) -> NodeHost:
+    """Node ``name`` of ``plan``, hosted: its bytes go out through ``publish``."""
+    if name == "helper":
+        node = make_helper_node(plan.policy, send_attention=plan.send_attention)
     else:
-        for n in _parse_uavs(args.uavs):
-            subs, pubs, rep = agent_wiring(keys, n)
-            r = NodeRunner(args.connect, keys, f"uav{n}", subs, pubs, rep,
-                           lease_ms=args.lease_ms, watch_hub=True, inbox=inbox)
-            r.node = make_agent_node(policy, n, r.publish, dtype=args.dtype,
-                                     deterministic=not args.stochastic,
-                                     seed=args.seed * 100003 + n, ablation=args.ablation)
-            runners.append(r)
-    try:
-        for r in runners:
-            r.start()
-        serve_many(runners, inbox, threading.Event())
-    except KeyboardInterrupt:
-        pass
-    finally:
-        for r in runners:
-            r.close()
-    return 0
+        n = int(name[3:])
+        node = make_agent_node(plan.policy, n, deterministic=plan.deterministic,
+                               seed=plan.agent_seed(n), ablation=plan.ablation)
+    return NodeHost(node, wiring_for(keys, name, plan.n), publish, dtype=plan.dtype)
 
+
+# ---------------------------------------------------------------------------- the host
+
+
+def drop_reason(exc: BaseException) -> str:
+    """A short reason code for a rejected message (``WireError.reason`` when there is one)."""
+    reason = getattr(exc, "reason", None)
+    return reason if isinstance(reason, str) and reason else type(exc).__name__
+
+
+class NodeHost:
+    """One node behind its bytes: :meth:`receive` a frame, :meth:`poll` the node's clock.
+
+    ``dtype``: the wire dtype of what the node sends on a radio link (x^n, m^n)."""
+
+    def __init__(self, node, wiring: Wiring, publish: Publish, *, dtype: str = "float32"):
+        self.node = node
+        self.wiring = wiring
+        self.name = wiring.name
+        self.publish = publish
+        self.dtype = dtype
+        self.drops: dict[str, int] = {}
+        self._event = helper_node.Event if isinstance(node, HelperNode) else agent_node.Event
+
+    @property
+    def stopped(self) -> bool:
+        return self.node.stopped
+
+    @property
+    def waiting(self) -> bool:
+        """The node waits on its clock (then :meth:`poll` it soon)."""
+        return self.node.waiting
+
+    def receive(self, channel: str, key: str, payload: bytes) -> None:
+        """One frame that arrived on ``key`` (a key of ``channel``); never raises."""
+        try:
+            event = self._decode(channel, key, payload)
+            if event is not None:
+                self._carry_out(self.node.handle(event), key, payload)
+        except Exception as exc:  # noqa: BLE001 - a node survives any input
+            self._drop(key, drop_reason(exc), payload)
+
+    def poll(self) -> None:
+        """Let the node act on its clock (the helper's wait for announced uplinks)."""
+        try:
+            self._carry_out(self.node.poll(), "", b"")
+        except Exception as exc:  # noqa: BLE001
+            self._drop("", drop_reason(exc), b"")
+
+    def _decode(self, channel: str, key: str, payload: bytes):
+        """The node's event for one frame, or None once the frame is dropped."""
+        accepts = self.wiring.accepts.get(channel)
+        if accepts is None:
+            return self._drop(key, "channel", payload)
+        try:
+            msg = wire.decode(payload)
+        except wire.WireError as exc:
+            return self._drop(key, exc.reason, payload)
+        kinds, sender, receiver = accepts
+        if msg.kind not in kinds:
+            return self._drop(key, "kind", payload)
+        from_ok = (0 <= msg.sender < self.wiring.n_uavs) if sender == _ANY_UAV \
+            else msg.sender == sender
+        if not from_ok or msg.receiver != receiver:
+            return self._drop(key, "address", payload)
+        return self._event(kind=K(msg.kind).name.lower(), round=msg.round,
+                           t_sim_s=msg.t_sim_s, array=msg.array, sender=msg.sender)
+
+    def _carry_out(self, todo: list, key: str, payload: bytes) -> None:
+        """Send what the node returned, in order; report what it refused."""
+        for item in todo:
+            if isinstance(item, _DROPS):
+                self._drop(key, item.reason, payload)
+                continue
+            kind, receiver, radio = self.wiring.sends[item.channel]
+            data = wire.encode(item.array, kind=kind, sender=self.wiring.sender,
+                               receiver=item.uav if receiver is None else receiver,
+                               round=item.round, t_sim_s=item.t_sim_s,
+                               dtype=self.dtype if radio else "float32")
+            self.publish(item.channel, data, item.uav)
+
+    def _drop(self, key: str, reason: str, payload) -> None:
+        self.drops[reason] = self.drops.get(reason, 0) + 1
+        try:
+            size = len(payload)
+        except TypeError:
+            size = 0
+        report = {"node": self.name, "key": str(key), "reason": reason, "bytes": size,
+                  "round": self.node.round}
+        try:
+            self.publish("drop", json.dumps(report).encode(), self.wiring.uav)
+        except Exception:  # noqa: BLE001 - reporting must not take the node down
+            pass
+        return None

@@ -1,0 +1,268 @@
+"""How the orchestrator reaches the nodes: one :class:`Bus` protocol, two implementations.
+
+:class:`ZenohBus` (``transport="zenoh"``): the emulator's hub session, its inbox on
+``*/tx/*``, its publishers to the nodes and the liveliness watcher; the nodes run in threads
+of this process or as OS processes, each on its own client session. :class:`DirectBus`
+(``transport="direct"``): the same hosted nodes called directly, no zenoh -- a node answers
+inside :meth:`Bus.send` (the benchmark's baseline; the physics are identical).
+
+Either way the orchestrator sends and receives bytes: the wire frames, validated once by the
+node hosts (``cosim.net.host``) on the nodes' side and by the orchestrator's inbox on its own.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import time
+from collections import deque
+from typing import Protocol
+
+import numpy as np
+
+from cosim.net import wire
+from cosim.net.host import NodeHost, NodePlan, host_node
+from cosim.net.keys import Keys
+from cosim.net.processes import NodeProcesses
+from cosim.net.runner import NodeThreads
+from cosim.net.session import (
+    DEFAULT_LISTEN,
+    Liveliness,
+    Sample,
+    declare_publisher,
+    open_hub,
+    stamp,
+    subscribe,
+    wait_matching,
+)
+
+__all__ = ["Bus", "DirectBus", "ZenohBus"]
+
+
+class Bus(Protocol):
+    """The orchestrator's side of the transport."""
+
+    endpoint: str | None  # the hub's loopback endpoint, for nodes and observers (or None)
+    locators: list[str]  # every endpoint the hub listens on
+
+    def start_nodes(self, plan: NodePlan) -> None:
+        """Start every node of ``plan``; returns once each can be sent to."""
+
+    def send(self, key: str, payload: bytes) -> None:
+        """One frame to the node(s) subscribed to ``key``."""
+
+    def recv(self, timeout_s: float) -> Sample | None:
+        """The next frame a node sent, or None when none came within ``timeout_s``."""
+
+    def alive(self) -> set[str]:
+        """The nodes able to take part now (not dead, not shut down)."""
+
+    def awaitable(self) -> set[str]:
+        """The nodes whose answer may still come after :meth:`recv` found nothing: every live
+        node on zenoh, none on the direct bus (its nodes answer inside :meth:`send`)."""
+
+    def node(self, name: str):
+        """The state machine of node ``name`` if it runs in this process, else None."""
+
+    def node_pid(self, name: str) -> int | None:
+        """The OS pid of the process hosting node ``name``, if it has its own."""
+
+    def close(self) -> None:
+        """Shut the nodes down and close the transport."""
+
+
+class DirectBus:
+    """No transport: :meth:`send` hands the frame to the receiving node's host, and what the
+    nodes send lands in the orchestrator's inbox."""
+
+    endpoint = None
+    locators: list[str] = []
+
+    def __init__(self, keys: Keys):
+        self.keys = keys
+        self.routes: dict[str, tuple[NodeHost, str]] = {}
+        self.inbox: deque[Sample] = deque()
+        self.hosts: dict[str, NodeHost] = {}
+
+    def start_nodes(self, plan: NodePlan) -> None:
+        for name in plan.names:
+            host = self.hosts[name] = host_node(plan, self.keys, name, None)
+            host.publish = self._publisher(host.wiring.pubs)
+            for key, channel in host.wiring.subs.items():
+                # a wildcard subscription (the helper's ul/rx/*): route every concrete key
+                for concrete in self._expand(key, plan.n):
+                    self.routes[concrete] = (host, channel)
+
+    def _expand(self, key: str, n: int) -> list[str]:
+        if key == self.keys.ul_rx("*"):
+            return [self.keys.ul_rx(m) for m in range(n)]
+        return [key]
+
+    def _publisher(self, pubs: dict):
+        inbox = self.inbox
+
+        def publish(channel, payload, uav=None):
+            key = pubs.get((channel, uav))
+            if key is not None:
+                inbox.append(Sample(key, payload, None, 0.0))
+        return publish
+
+    def send(self, key: str, payload: bytes) -> None:
+        host, channel = self.routes[key]
+        host.receive(channel, key, payload)
+
+    def recv(self, timeout_s: float) -> Sample | None:
+        return self.inbox.popleft() if self.inbox else None
+
+    def alive(self) -> set[str]:
+        return {name for name, host in self.hosts.items() if not host.stopped}
+
+    def awaitable(self) -> set[str]:
+        return set()
+
+    def node(self, name: str):
+        host = self.hosts.get(name)
+        return None if host is None else host.node
+
+    def node_pid(self, name: str) -> int | None:
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+class ZenohBus:
+    """The emulator's hub session (listening on loopback and on ``listen``), an inbox on
+    ``*/tx/*``, publishers to the nodes and the liveliness watcher. The nodes run in threads
+    of this process (``node_threads``: a thread per node, or one ``shared``) or as OS
+    processes (``processes``, ``agents_per_process`` agents each)."""
+
+    def __init__(self, keys: Keys, listen: tuple[str, ...] = (), *, processes: bool = False,
+                 agents_per_process: int = 1, node_threads: str = "per-node",
+                 lease_ms: int = 1000, startup_timeout_s: float = 60.0,
+                 log_dir: str | os.PathLike | None = None):
+        self.keys = keys
+        self._how = dict(processes=processes, agents_per_process=agents_per_process,
+                         shared=node_threads == "shared", lease_ms=lease_ms, log_dir=log_dir)
+        self.startup_timeout_s = startup_timeout_s
+        self.hub = open_hub([DEFAULT_LISTEN, *listen], allow_remote=bool(listen))
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.pubs: dict = {}
+        self.threads: NodeThreads | None = None
+        self.processes: NodeProcesses | None = None
+        self._plan: NodePlan | None = None
+        try:
+            self.sub = subscribe(self.hub.session, keys.inbox, self.q)
+            self.live = Liveliness(self.hub.session, keys)
+            self.live.declare("emulator")
+        except BaseException:
+            self.hub.close()
+            raise
+        self.locators = list(self.hub.locators)
+        # nodes connect to the default loopback listener, not to the extra (observer) ones
+        loop = [e for e in self.locators if ("127.0.0.1" in e or "[::1]" in e)
+                and e not in listen]
+        self.endpoint = (loop or self.locators)[0]
+
+    # ------------------------------------------------------------------ nodes
+    def start_nodes(self, plan: NodePlan) -> None:
+        self._plan = plan
+        out_keys = self._node_keys(plan)
+        for k in out_keys:
+            self.pubs[k] = declare_publisher(self.hub.session, k)
+        how = self._how
+        if how["processes"]:
+            self.processes = NodeProcesses(
+                plan, self.keys.run_id, self.endpoint,
+                agents_per_process=how["agents_per_process"], lease_ms=how["lease_ms"],
+                log_dir=how["log_dir"])
+        else:
+            self.threads = NodeThreads(plan, self.keys, self.endpoint, shared=how["shared"],
+                                       lease_ms=how["lease_ms"])
+            self.threads.start(self.startup_timeout_s)
+        self._wait_for(set(plan.names))
+        for key in out_keys:
+            if not wait_matching(self.pubs[key], self.startup_timeout_s):
+                raise RuntimeError(f"no node subscribed to {key}")
+
+    def _node_keys(self, plan: NodePlan) -> list[str]:
+        """What the emulator publishes to the nodes."""
+        keys = self.keys
+        out = [keys.helper_ctl] if plan.radio else []
+        for n in range(plan.n):
+            out.append(keys.agent_ctl(n))
+            if plan.radio:
+                out += [keys.ul_rx(n), keys.dl_rx(n)]
+        return out
+
+    def _wait_for(self, want: set[str]) -> None:
+        end = time.perf_counter() + self.startup_timeout_s
+        while True:
+            if self.live.wait_for(want, 0.1):
+                return
+            if self.processes is not None:
+                self.processes.check_running()
+            if time.perf_counter() > end:
+                missing = sorted(want - self.live.alive())
+                raise RuntimeError(f"nodes not up after {self.startup_timeout_s} s: "
+                                   f"{missing}")
+
+    def node(self, name: str):
+        host = None if self.threads is None else self.threads.host(name)
+        return None if host is None else host.node
+
+    def node_pid(self, name: str) -> int | None:
+        return None if self.processes is None else self.processes.pid(name)
+
+    @property
+    def log_dir(self):
+        return None if self.processes is None else self.processes.log_dir
+
+    # ------------------------------------------------------------------ frames
+    def send(self, key: str, payload: bytes) -> None:
+        self.pubs[key].put(payload, attachment=stamp())
+
+    def recv(self, timeout_s: float) -> Sample | None:
+        try:
+            if timeout_s <= 0:
+                return self.q.get_nowait()
+            return self.q.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def alive(self) -> set[str]:
+        return self.live.alive()
+
+    def awaitable(self) -> set[str]:
+        return self.live.alive()
+
+    # ------------------------------------------------------------------ close
+    def _shutdown_nodes(self) -> None:
+        """A SHUTDOWN frame to every node (those in other processes leave on it)."""
+        plan = self._plan
+        if plan is None:
+            return
+        empty = np.zeros(0, np.float32)
+        frames = {self.keys.agent_ctl(n): n for n in range(plan.n)}
+        if plan.radio:
+            frames[self.keys.helper_ctl] = wire.HELPER
+        for key, receiver in frames.items():
+            with contextlib.suppress(Exception):
+                self.send(key, wire.encode(empty, kind=wire.Kind.SHUTDOWN,
+                                           sender=wire.EMULATOR, receiver=receiver, round=0,
+                                           t_sim_s=0.0))
+
+    def close(self) -> None:
+        self._shutdown_nodes()
+        if self.threads is not None:
+            self.threads.close()
+            self.threads = None
+        if self.processes is not None:
+            self.processes.close()
+            self.processes = None
+        for closer in (self.live.close, self.sub.undeclare, self.hub.close):
+            try:
+                closer()
+            except Exception:  # noqa: BLE001
+                pass

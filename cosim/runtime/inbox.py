@@ -1,0 +1,212 @@
+"""The orchestrator's inbox: what the nodes send it, validated once and filed per round.
+
+Every frame a node sends the orchestrator (uplinks and downlinks to time, actions, attention
+scores, drop reports) arrives here. :meth:`Inbox.dispatch` validates it (the wire format, the
+kind and shape its key carries, sender and receiver, the round in progress, no duplicate)
+and files it in the round's buffer of its category; anything else is dropped, counted and
+traced (``/drops``), as are the nodes' own drop reports. :meth:`Inbox.wait_for` waits for the
+frames a stage needs, with a wall-clock deadline per wait (``node_timeout_s``); liveliness
+tells a dead node (not waited for at all) from a slow one (waited for up to the deadline;
+after three misses in a row only ``unresponsive_timeout_s``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+from cosim.net import wire
+from cosim.net.bus import Bus
+from cosim.net.keys import Keys
+from cosim.net.session import Sample, read_stamp
+
+__all__ = ["Inbox", "inbox_routes", "expectations", "uav_name", "helper_name"]
+
+_NAN = float("nan")
+_MISSES_BEFORE_UNRESPONSIVE = 3
+CATEGORIES = ("ul", "dl", "act", "att")
+
+
+def uav_name(slot) -> str:
+    """The node responsible for buffer slot ``slot`` of an agent's category."""
+    return f"uav{slot}"
+
+
+def helper_name(slot) -> str:
+    return "helper"
+
+
+def inbox_routes(keys: Keys, n: int, node_names: list[str]) -> dict[str, tuple[str, Any]]:
+    """{key: (category, slot)} of everything the orchestrator accepts."""
+    routes: dict[str, tuple[str, Any]] = {}
+    for m in range(n):
+        routes[keys.ul_tx(m)] = ("ul", m)
+        routes[keys.dl_tx(m)] = ("dl", m)
+        routes[keys.act_tx(m)] = ("act", m)
+    routes[keys.att_tx] = ("att", None)
+    for name in node_names:
+        routes[keys.drop_tx(name)] = ("drop", name)
+    return routes
+
+
+def expectations(embed_dim: int, msg_shape: tuple) -> dict[str, tuple]:
+    """What the orchestrator accepts per category: kind, shape, sender, receiver (None: the
+    UAV of the key)."""
+    return {
+        "ul": (wire.Kind.UPLINK, (embed_dim,), None, wire.HELPER),
+        "dl": (wire.Kind.DOWNLINK, msg_shape, wire.HELPER, None),
+        "act": (wire.Kind.ACTION, (2,), None, wire.EMULATOR),
+        "att": (wire.Kind.ATTENTION, None, wire.HELPER, wire.EMULATOR),
+    }
+
+
+class Inbox:
+    """One episode's inbox. ``clock``: the simulation time of a drop record; ``trace``: the
+    episode's TraceWriter (or None); ``options``: the RuntimeOptions (deadlines)."""
+
+    def __init__(self, bus: Bus, routes: dict, expect: dict, n: int,
+                 clock: Callable[[], float], trace=None, options=None):
+        self.bus, self.routes, self.expect, self.n = bus, routes, expect, n
+        self.clock, self.trace, self.options = clock, trace, options
+        self.round = -1
+        # per category: {slot: (message, bytes, measured crossing, reported crossing)}
+        self.buffers: dict[str, dict] = {c: {} for c in CATEGORIES}
+        self.misses: dict[str, int] = {}  # waits in a row a live node did not answer
+        self.drops: dict[str, int] = {}  # reason -> count
+        self.drop_log: list[dict] = []
+        self.transit: list[float] = []  # one-way zenoh crossings measured
+
+    def new_round(self, k: int) -> None:
+        self.round = k
+        for b in self.buffers.values():
+            b.clear()
+
+    def only(self, cat: str, uavs) -> dict:
+        """The entries of buffer ``cat`` for ``uavs`` (a landed UAV's frame, if any came, is
+        ignored)."""
+        keep = set(uavs)
+        return {m: v for m, v in self.buffers[cat].items() if m in keep}
+
+    # ------------------------------------------------------------------ drops
+    def drop(self, key: str, reason: str, nbytes: int, node: str = "emulator") -> None:
+        self.drops[reason] = self.drops.get(reason, 0) + 1
+        rec = {"t_s": self.clock(), "key": key, "reason": reason, "bytes": int(nbytes),
+               "node": node}
+        self.drop_log.append(rec)
+        if self.trace is not None:
+            self.trace.drop(rec)
+
+    def _report(self, item: Sample, node: str) -> None:
+        """A node's drop report: counted as the node's drop."""
+        try:
+            rep = json.loads(item.payload)
+            reason = str(rep["reason"])
+            nbytes = int(rep.get("bytes", 0))
+            key = str(rep.get("key", ""))
+        except Exception:  # noqa: BLE001
+            self.drop(item.key, "report", len(item.payload))
+            return
+        self.drop(key, reason, nbytes, node=node)
+
+    # ------------------------------------------------------------------ filing
+    def dispatch(self, item: Sample) -> None:
+        """Validate one frame sent to the orchestrator and file it in this round's buffers."""
+        route = self.routes.get(item.key)
+        if route is None:
+            self.drop(item.key, "key", len(item.payload))
+            return
+        cat, who = route
+        if cat == "drop":
+            self._report(item, who)
+            return
+        msg = self._validate(item, cat, who)
+        if msg is None:
+            return
+        buf = self.buffers[cat]
+        slot = "att" if who is None else who
+        if slot in buf:
+            self.drop(item.key, "duplicate", len(item.payload))
+            return
+        buf[slot] = (msg, item.payload, *self._crossings(item))
+
+    def _validate(self, item: Sample, cat: str, who) -> wire.WireMessage | None:
+        kind, shape, sender, receiver = self.expect[cat]
+        if sender is None:
+            sender = who
+        if receiver is None:
+            receiver = who
+        try:
+            msg = wire.decode(item.payload, expect_kind=kind, expect_shape=shape)
+        except wire.WireError as exc:
+            return self.drop(item.key, exc.reason, len(item.payload))
+        if msg.sender != sender or msg.receiver != receiver:
+            return self.drop(item.key, "address", len(item.payload))
+        if cat == "att" and (msg.array.ndim != 3 or msg.array.shape[0] != self.n
+                             or msg.array.shape[2] != self.n):
+            return self.drop(item.key, "shape", len(item.payload))
+        if msg.round != self.round:
+            return self.drop(item.key, "late", len(item.payload))
+        return msg
+
+    def _crossings(self, item: Sample) -> tuple[float, float]:
+        """(node -> hub crossing measured on receipt, hub -> node crossing the node reported),
+        NaN where unknown; every finite one is recorded in :attr:`transit`."""
+        hop, rep = _NAN, _NAN
+        stamped = read_stamp(item.attachment)
+        if stamped is not None:
+            t_put, rep = stamped
+            hop = item.t_wall - t_put
+            if math.isfinite(hop):
+                self.transit.append(hop)
+            if math.isfinite(rep):
+                self.transit.append(rep)
+        return hop, rep
+
+    # ------------------------------------------------------------------ waiting
+    def drain(self) -> None:
+        """File everything that has arrived, without waiting."""
+        while True:
+            item = self.bus.recv(0)
+            if item is None:
+                return
+            self.dispatch(item)
+
+    def wait_for(self, cat: str, want: set, owner: Callable[[Any], str]) -> None:
+        """Wait until every slot in ``want`` of buffer ``cat`` is filled, its node is dead (or
+        cannot answer any more), or the deadline passed. ``owner(slot)`` names the node
+        responsible for a slot."""
+        bus, buf = self.bus, self.buffers[cat]
+        self.drain()
+        missing = {s for s in want if s not in buf}
+        if not missing:
+            return
+        awaitable = bus.awaitable()
+        missing = {s for s in missing if owner(s) in awaitable}
+        end = time.perf_counter() + self._deadline_s(missing, owner)
+        while missing:
+            remaining = end - time.perf_counter()
+            if remaining <= 0:
+                break
+            item = bus.recv(min(remaining, 0.05))
+            if item is None:
+                awaitable = bus.awaitable()
+                missing = {s for s in missing if owner(s) in awaitable and s not in buf}
+                continue
+            self.dispatch(item)
+            missing = {s for s in missing if s not in buf}
+        for s in want:
+            name = owner(s)
+            if s in buf:
+                self.misses[name] = 0
+            elif s in missing:  # alive but did not answer in time
+                self.misses[name] = self.misses.get(name, 0) + 1
+
+    def _deadline_s(self, missing: set, owner) -> float:
+        """The wait's deadline: short once every missing node has been unresponsive."""
+        opt = self.options
+        slow = all(self.misses.get(owner(s), 0) >= _MISSES_BEFORE_UNRESPONSIVE
+                   for s in missing)
+        return opt.unresponsive_timeout_s if slow else opt.node_timeout_s

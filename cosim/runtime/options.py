@@ -1,0 +1,92 @@
+"""What the runtime takes and gives: its options, the per-round callback's info, an
+episode's result, and the episode seed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RuntimeOptions", "RoundInfo", "EpisodeResult", "episode_seed"]
+
+
+def episode_seed(base_seed: int, episode: int) -> int:
+    """The seed of episode ``episode`` of a scenario with seed ``base_seed`` (deterministic)."""
+    ss = np.random.SeedSequence([int(base_seed), int(episode)])
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
+@dataclass
+class RuntimeOptions:
+    """How the nodes run. None of this changes the physics."""
+
+    transport: str = "zenoh"  # "zenoh" or "direct"
+    processes: bool = False  # zenoh only: nodes in separate OS processes
+    agents_per_process: int = 1  # --processes: agent nodes hosted per process
+    node_threads: str = "per-node"  # in-process: a thread per node, or one "shared" thread
+    listen: tuple[str, ...] = ()  # extra hub endpoints for outside observers
+    trace_attention: bool = True  # helper publishes attention scores (when a trace is written)
+    node_timeout_s: float = 2.0  # wall deadline of one wait on a node
+    unresponsive_timeout_s: float = 0.05  # deadline once a live node missed 3 waits in a row
+    startup_timeout_s: float = 60.0  # wait for every node's liveliness token
+    node_lease_ms: int = 1000  # a hung node process is declared dead after this
+    deterministic: bool = True  # u = tanh(mean) (evaluation)
+    torch_threads: int | None = 1  # torch threads while the runtime is open (None: leave)
+    log_dir: str | None = None  # node process logs (default: a temporary directory)
+
+    def __post_init__(self):
+        if self.transport not in ("zenoh", "direct"):
+            raise ValueError(f"transport must be 'zenoh' or 'direct', got {self.transport!r}")
+        if self.processes and self.transport != "zenoh":
+            raise ValueError("processes=True needs transport='zenoh'")
+        if self.node_threads not in ("per-node", "shared"):
+            raise ValueError(f"node_threads must be 'per-node' or 'shared', got "
+                             f"{self.node_threads!r}")
+        if self.agents_per_process < 1:
+            raise ValueError("agents_per_process must be >= 1")
+        self.listen = tuple(self.listen or ())
+
+
+@dataclass
+class RoundInfo:
+    """What :meth:`Runtime.run_episode` passes to ``on_round`` after every round."""
+
+    episode: int
+    round: int
+    t_s: float
+    interval_s: float
+    ul_phase_s: float
+    dl_phase_s: float
+    done: bool
+    wall_s: float
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    seed: int
+    summary: dict[str, Any]
+    rounds: int
+    sim_time_s: float
+    wall_s: float
+    mean_interval_s: float
+    stale_ul_fraction: float
+    stale_dl_fraction: float
+    energy_j: np.ndarray  # (N, 2): [:, 0] uplink, [:, 1] downlink
+    records: list[dict]  # /link records
+    rounds_log: list[dict]  # /round records
+    lost: dict[str, int]  # messages that never came: ul, dl, act, att
+    drops: dict[str, int]  # reason -> count (emulator and node reports)
+    drop_log: list[dict]
+    transit_s: list[float]  # one-way zenoh crossings measured this episode
+    stage_wall_s: dict[str, float] = field(default_factory=dict)  # wall time per round stage
+    interrupted: bool = False
+
+    @property
+    def energy_ul_j(self) -> float:
+        return float(self.energy_j[:, 0].sum())
+
+    @property
+    def energy_dl_j(self) -> float:
+        return float(self.energy_j[:, 1].sum())
