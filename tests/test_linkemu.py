@@ -63,3 +63,29 @@ def test_radio_channel_matches_netmodel():
     np.testing.assert_allclose(st.pathloss_db, pl)
     np.testing.assert_allclose(st.rate_bps, nm.rate_bps(27.0, pl, 5e6, -100.0))
     assert st.los.all()
+
+
+def test_the_emulator_keeps_the_radio_books_ages_and_energy_per_uav_and_direction():
+    # 10 kbit/s, caps 0.5 s. Round 0: both uplinks delivered (2000 bit: 0.2 s); round 1 at
+    # t = 1: UAV 1's uplink (8000 bit: 0.8 s) is aborted, so the helper still holds its
+    # round-0 copy made at t = 0.
+    emu = LinkEmulator(2, FixedRateChannel(10_000))
+    frames = {0: (2000, 0, b"a"), 1: (2000, 0, b"b")}
+    got = []
+    ul = emu.exchange("ul", 0, np.zeros((2, 2)), frames, 30.0, 0.5, "payload", 0.0,
+                      forward=lambda t: got.append((t.uav, t.payload, emu.now)))
+    assert got == [(0, b"a", pytest.approx(0.2)), (1, b"b", pytest.approx(0.2))]
+    emu.settle(ul, emu.now)
+    assert [t.age_s for t in ul] == pytest.approx([0.2, 0.2])
+    emu.advance_to(1.0)
+    ul = emu.exchange("ul", 1, np.zeros((2, 2)), {0: (2000, 0, b""), 1: (8000, 0, b"")},
+                      30.0, 0.5, "payload", 1.0)
+    emu.settle(ul, emu.now)
+    assert [t.delivered for t in ul] == [True, False]
+    assert [t.age_s for t in ul] == pytest.approx([0.5, 1.5])
+    dl = emu.exchange("dl", 1, np.zeros((2, 2)), {0: (1000, 0, b"")}, 20.0, 0.5, "payload",
+                      1.5)
+    emu.settle(dl, emu.now)
+    assert dl[0].age_s == pytest.approx(0.1)
+    # 30 dBm = 1 W on the uplink, 20 dBm = 0.1 W on the downlink; an abort spends the cap
+    np.testing.assert_allclose(emu.energy_j, [[0.4, 0.1 * 0.1], [0.2 + 0.5, 0.0]])

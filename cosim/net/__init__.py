@@ -1,1 +1,1 @@
-"""Bytes on the wire: codec, keys, zenoh sessions, the node host."""
+"""Bytes on the wire: codec, keys, zenoh sessions, the Bus to the nodes, the node host."""

@@ -163,8 +163,9 @@ def make_helper_node(policy, *, send_attention: bool = False) -> HelperNode:
     )
 
 
-def host_node(plan: NodePlan, keys: Keys, name: str, publish: Publish) -> NodeHost:
-    """Node ``name`` of ``plan``, hosted: its bytes go out through ``publish``."""
+def host_node(plan: NodePlan, keys: Keys, name: str, publish: Publish | None) -> NodeHost:
+    """Node ``name`` of ``plan``, hosted: its bytes go out through ``publish`` (which the
+    transport may also set afterwards, once it knows the node's wiring)."""
     if name == "helper":
         node = make_helper_node(plan.policy, send_attention=plan.send_attention)
     else:
