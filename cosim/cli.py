@@ -1,7 +1,9 @@
-"""The `cosim` command line. Each subcommand is a thin layer over a module of the package.
+"""The `cosim` command line: argparse and one adapter per command over the library functions
+of `cosim.jobs` (nothing imports this module).
 
-Errors a user can fix (bad scenario keys, bad values, unknown methods) exit with code 2 and a
-one-line message naming the offending key and value; no traceback.
+Errors a user can fix (bad scenario keys, bad values, unknown methods, options that conflict)
+are `cosim.errors.UserError`s: `cosim <command>: error: <key>: <message> (got <value>)`, exit
+code 2, no traceback. Any other exception is a bug and shows its traceback (exit code 1).
 """
 
 from __future__ import annotations
@@ -10,18 +12,17 @@ import argparse
 import json
 import os
 import sys
+import time
+from pathlib import Path
 
 from rich.console import Console
 from rich.table import Table
 
 from cosim import scenario as scn_mod
+from cosim.errors import UserError
 from helper.method import Method
 
 EXIT_USAGE = 2
-
-
-class UsageError(Exception):
-    """A user error: printed without traceback, exit code 2."""
 
 
 def _load_scenario(path: str | None, overrides: list[str] | None = None) -> scn_mod.Scenario:
@@ -83,9 +84,26 @@ def cmd_schema(args) -> int:
 
 # ---------------------------------------------------------------------------- table
 def cmd_table(args) -> int:
+    """Print Table 1 (or, with --json, `json.dumps` of `table1`'s rows)."""
     from cosim.jobs import table
 
-    return table.run(args)
+    methods = args.methods or table.DEFAULT_METHODS
+    if args.num_uavs < 2:
+        raise UserError("--num-uavs", "must be >= 2", args.num_uavs)
+    for name in methods:
+        try:
+            problem = Method.parse(name).agents_problem(args.num_uavs)
+        except ValueError:
+            raise UserError("--methods", "must be none, vanilla, mhaK or ishaK (e.g. mha3)",
+                            name) from None
+        if problem is not None:
+            raise UserError("--methods", problem)
+    rows = table.table1(methods, args.num_uavs)
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        Console().print(table.render(rows, args.num_uavs))
+    return 0
 
 
 # ---------------------------------------------------------------------------- train
@@ -125,44 +143,16 @@ def cmd_evaluate(args) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    table = Table(title=f"{method} on {scn.name!r}: perfect channel, {messages} messages, "
-                        f"{result['episodes']} held-out starts, deterministic actions")
-    table.add_column("metric", style="bold")
-    table.add_column("value", justify="right")
-    table.add_column("95 % interval", justify="right")
-
-    def ci(key: str, fmt: str) -> str:
-        lo, hi = result[f"{key}_ci95"]
-        return f"[{lo:{fmt}}, {hi:{fmt}}]"
-
-    table.add_row("arrived fraction", f"{result['arrived_fraction']:.3f}",
-                  ci("arrived_fraction", ".3f"))
-    table.add_row("collision risk", f"{result['collision_risk']:.4f}", ci("collision_risk", ".4f"))
-    table.add_row("collision events", f"{result['collision_events']}", "")
-    table.add_row("travel time, mean over UAVs (s)", f"{result['travel_time_mean_s']:.2f}",
-                  ci("travel_time_mean", ".2f"))
-    table.add_row("travel time, max over UAVs (s)", f"{result['travel_time_max_s']:.2f}", "")
-    if "paired" in result:
-        pr = result["paired"]
-        for key, label, fmt in (("collision_risk", "collision risk", ".4f"),
-                                ("arrived_fraction", "arrived fraction", ".3f"),
-                                ("travel_time_mean", "travel time, mean (s)", ".2f")):
-            lo, hi = pr[f"{key}_ci95"]
-            table.add_row(f"Δ {label} vs {pr['against']}", f"{pr[key]:+{fmt}}",
-                          f"[{lo:+{fmt}}, {hi:+{fmt}}]")
-    Console().print(table)
+    Console().print(eval_mod.result_table(result, method, scn.name, messages))
     return 0
 
 
 def _check_method(method: str, scn: scn_mod.Scenario) -> str:
     if not Method.is_name(method):
-        raise UsageError(
-            f"--method: must be none, vanilla, mhaK or ishaK (e.g. mha3), got {method!r}"
-        )
+        raise UserError("--method", "must be none, vanilla, mhaK or ishaK (e.g. mha3)", method)
     if Method.parse(method).agents_problem(scn.world.num_uavs) is not None:
-        raise UsageError(
-            f"--method: {method} needs K <= world.num_uavs - 1 = {scn.world.num_uavs - 1}"
-        )
+        raise UserError("--method", f"{method} needs K <= world.num_uavs - 1 = "
+                                    f"{scn.world.num_uavs - 1}")
     return method
 
 
@@ -211,10 +201,99 @@ def _add_train_parsers(sub) -> None:
 
 
 # ---------------------------------------------------------------------------- run
-def cmd_run(args) -> int:
-    from cosim.jobs import run as run_mod
+_SWEEP_ONLY = ("resume", "only", "jobs", "policy_dir", "backend", "no_report")
 
-    return run_mod.run_command(args)
+
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def _refuse_conflicts(args) -> None:
+    """Options that cannot go together, refused before anything runs (naming both)."""
+    if args.policy and args.policy_dir:
+        raise UserError("--policy", "cannot be combined with --policy-dir (one file for every "
+                                    "cell, or one <method>.pt per method)", args.policy)
+    if args.transport == "direct":
+        for dest in ("processes", "listen"):
+            if getattr(args, dest):
+                raise UserError(_flag(dest), "needs --transport zenoh: --transport direct "
+                                             "calls the nodes without zenoh")
+    if args.address and args.backend != "ray":
+        raise UserError("--address", "applies to --backend ray only", args.address)
+    if args.no_sweep:
+        for dest in _SWEEP_ONLY:
+            value = getattr(args, dest)  # given: not the default None, False or []
+            if value is not None and value is not False and value != []:
+                raise UserError(_flag(dest), "applies to sweeps; --no-sweep runs the base "
+                                             "configuration alone")
+
+
+def cmd_run(args) -> int:
+    _refuse_conflicts(args)
+    source = args.scenario or "embedded paper scenario"
+    scn = _load_scenario(args.scenario, args.set)
+    if args.out is None:
+        args.out = str(Path("results") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    if scn.sweep and not args.no_sweep:
+        return _run_sweep(args, scn, source)
+    for dest in ("only", "resume"):
+        if getattr(args, dest):
+            raise UserError(_flag(dest), "applies to sweeps; this run has no sweep to expand")
+    return _run_single(args, scn, source)
+
+
+def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
+    from cosim.jobs.run import RuntimeOptions, run_scenario
+
+    options = RuntimeOptions(transport=args.transport, processes=args.processes,
+                             listen=tuple(args.listen or ()))
+    results = run_scenario(scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
+                           options=options, trace=not args.no_trace, source=source,
+                           progress=not args.quiet)
+    print(f"cosim run: {len(results)} episode(s) -> {args.out} "
+          f"(episodes.csv, messages.parquet, energy.csv, manifest.json, report.md"
+          + (", traces/" if not args.no_trace else "") + ")")
+    return 0
+
+
+def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
+    """A scenario with a sweep block: run the cells, combine, report."""
+    from cosim.jobs.progress import SweepProgress
+    from cosim.jobs.sweep import plan, run_sweep
+    from cosim.provenance import command_line
+
+    if args.processes or args.listen:
+        raise UserError("--processes / --listen", "run one cell at a time (add --no-sweep or "
+                        "--only) to attach node processes or observers")
+    if args.policy and len({c.scenario.method for c in plan(scn, args.only)}) > 1:
+        raise UserError("--policy", "one file cannot serve several methods; use --policy-dir")
+    options = {
+        "episodes": args.episodes, "policy": args.policy, "policy_dir": args.policy_dir,
+        "trace": not args.no_trace, "runtime": {"transport": args.transport},
+        "source": source, "command": command_line(),
+    }
+    jobs = args.jobs if args.jobs is not None else max(1, (os.cpu_count() or 2))
+    bar = SweepProgress(enabled=not args.quiet)
+    try:
+        outcome = run_sweep(scn, args.out, options=options, jobs=jobs,
+                            backend=args.backend or "local", address=args.address,
+                            resume=args.resume, only=args.only, progress=bar,
+                            command=command_line())
+    finally:
+        bar.stop()
+    print(f"cosim run: {len(outcome.cells)} cell(s): {len(outcome.ran)} ran, "
+          f"{len(outcome.skipped)} already finished, {len(outcome.failed)} failed "
+          f"in {outcome.wall_s:.0f} s -> {args.out}/results.parquet")
+    if not args.no_report and outcome.results_path is not None:
+        from cosim.jobs.report import build_report
+
+        md = build_report(args.out)
+        print(f"cosim run: report -> {md} (and {md.with_suffix('.html').name})")
+    if outcome.failed:
+        print(f"cosim run: {len(outcome.failed)} cell(s) failed; see {args.out}/failures/",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 def _add_run_parser(sub) -> None:
@@ -230,39 +309,43 @@ def _add_run_parser(sub) -> None:
                     "Without SCENARIO: the paper's power sweep.")
     p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
                    help="scenario YAML file (default: the embedded paper scenario)")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="output directory (default: results/<scenario>-<date>-<time>)")
     p.add_argument("--episodes", type=int, default=None, metavar="K",
                    help="episodes (default: evaluation.episodes)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a dotted key (repeatable), e.g. --set method=isha1")
-    p.add_argument("--no-sweep", action="store_true",
-                   help="run the base configuration only, not the cells of the sweep block")
-    p.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)), metavar="J",
-                   help="sweep cells run in parallel (default: the number of CPUs)")
-    p.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="sweep cells as local processes or as Ray tasks")
-    p.add_argument("--address", default=None, metavar="ADDR",
-                   help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue a sweep in DIR: skip finished cells, rerun unfinished ones")
-    p.add_argument("--only", action="append", default=[], metavar="KEY=VALUE",
-                   help="keep only the sweep cells with this value (repeatable)")
-    p.add_argument("--policy-dir", default=None, metavar="DIR",
-                   help="sweep: <method>.pt policy files to use instead of the shipped ones")
-    p.add_argument("--no-report", action="store_true",
-                   help="sweep: do not write report.md / report.html at the end")
-    p.add_argument("--processes", action="store_true",
-                   help="agent and helper nodes as separate OS processes")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447) so an outside zenoh "
-                        "client can observe the run; loopback only unless given")
     p.add_argument("--policy", default=None, metavar="PATH",
                    help="policy file (default: the shipped policy of the scenario's method)")
-    p.add_argument("--no-trace", action="store_true", help="do not write MCAP traces")
-    p.add_argument("--transport", choices=("zenoh", "direct"), default="zenoh",
-                   help="direct: call the nodes without zenoh (same physics; for comparisons)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("single run")
+    g.add_argument("--no-sweep", action="store_true",
+                   help="run the base configuration only, not the cells of the sweep block")
+    g = p.add_argument_group("sweep")
+    g.add_argument("--jobs", type=int, default=None, metavar="J",
+                   help="sweep cells run in parallel (default: the number of CPUs)")
+    g.add_argument("--backend", choices=("local", "ray"), default=None,
+                   help="sweep cells as local processes or as Ray tasks (default: local)")
+    g.add_argument("--address", default=None, metavar="ADDR",
+                   help="Ray cluster address (default: start a local Ray)")
+    g.add_argument("--resume", action="store_true",
+                   help="continue a sweep in DIR: skip finished cells, rerun unfinished ones")
+    g.add_argument("--only", action="append", default=[], metavar="KEY=VALUE",
+                   help="keep only the sweep cells with this value (repeatable)")
+    g.add_argument("--policy-dir", default=None, metavar="DIR",
+                   help="<method>.pt policy files to use instead of the shipped ones")
+    g = p.add_argument_group("transport")
+    g.add_argument("--transport", choices=("zenoh", "direct"), default="zenoh",
+                   help="direct: call the nodes without zenoh (same physics; for comparisons)")
+    g.add_argument("--processes", action="store_true",
+                   help="agent and helper nodes as separate OS processes")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447) so an outside zenoh "
+                        "client can observe the run; loopback only unless given")
+    g = p.add_argument_group("outputs")
+    g.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default: results/<scenario>-<date>-<time>)")
+    g.add_argument("--no-trace", action="store_true", help="do not write MCAP traces")
+    g.add_argument("--no-report", action="store_true",
+                   help="sweep: do not write report.md / report.html at the end")
     p.set_defaults(func=cmd_run)
 
 
@@ -271,7 +354,7 @@ def cmd_report(args) -> int:
     from cosim.jobs.report import build_report
 
     if args.value_episodes is not None and args.value_episodes < 0:
-        raise UsageError(f"--value-episodes: must be >= 0, got {args.value_episodes}")
+        raise UserError("--value-episodes", "must be >= 0", args.value_episodes)
     md = build_report(args.dir, training=args.training, rollouts=not args.no_rollouts,
                       value_episodes=args.value_episodes, policy_dir=args.policy_dir)
     print(f"cosim report: {md} and {md.with_suffix('.html')} (figures in {md.parent / 'report'})")
@@ -341,10 +424,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except (UsageError, scn_mod.ScenarioError, ValueError) as exc:
+    except UserError as exc:  # anything else is a bug: its traceback is wanted
         if os.environ.get("COSIM_DEBUG"):
             raise
-        print(f"cosim: error: {exc}", file=sys.stderr)
+        print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("cosim: interrupted", file=sys.stderr)

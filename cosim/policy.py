@@ -20,6 +20,7 @@ import torch
 from agents.networks import SACAgents
 from agents.spaces import OBS_DIM
 from cosim.atomic import write_bytes_atomic
+from cosim.errors import UserError
 from helper import HelperBank
 
 FORMAT = "uav-cosim-policy/1"
@@ -33,8 +34,8 @@ def _load_subset(module: torch.nn.Module, state: dict[str, Any], prefix: str, so
     got = set(state)
     if got != expected:
         missing, extra = sorted(expected - got), sorted(got - expected)
-        raise ValueError(f"{source}: execution-only policy does not match the model "
-                         f"(missing {missing[:3]}, unexpected {extra[:3]})")
+        raise UserError(source, f"execution-only policy does not match the model "
+                                f"(missing {missing[:3]}, unexpected {extra[:3]})")
     module.load_state_dict(state, strict=False)
 
 
@@ -68,12 +69,20 @@ class Policy:
     def mismatch(self, num_uavs: int, obs_dim: int) -> str | None:
         """Why these networks cannot fly a world of ``num_uavs`` UAVs with observations of
         ``obs_dim`` entries, naming the scenario key at fault; None when they can."""
+        misfit = self.misfit(num_uavs, obs_dim)
+        return None if misfit is None else str(misfit)
+
+    def misfit(self, num_uavs: int, obs_dim: int, source: str | None = None) -> UserError | None:
+        """:meth:`mismatch` as the error to raise (its key: the scenario key at fault);
+        ``source`` (e.g. ``"policy isha1.pt"``) is said after the message."""
+        after = f" ({source})" if source else ""
         if self.num_uavs != num_uavs:
-            return (f"world.num_uavs: the policy is for {self.num_uavs} UAVs, the scenario has "
-                    f"{num_uavs}")
+            return UserError("world.num_uavs", f"the policy is for {self.num_uavs} UAVs, the "
+                                               f"scenario has {num_uavs}{after}")
         if self.agents.obs_dim != obs_dim:
-            return (f"world.observe_position: the policy observes {self.agents.obs_dim} values, "
-                    f"the scenario's observations have {obs_dim}")
+            return UserError("world.observe_position", f"the policy observes "
+                             f"{self.agents.obs_dim} values, the scenario's observations have "
+                             f"{obs_dim}{after}")
         return None
 
     def to_state(self, execution_only: bool = False) -> dict[str, Any]:
@@ -111,7 +120,7 @@ class Policy:
     def from_state(cls, state: dict[str, Any], source: str = "<state>") -> Policy:
         if state.get("format") != FORMAT:
             found = state.get("format")
-            raise ValueError(f"{source}: not a {FORMAT} policy file (format {found!r})")
+            raise UserError(source, f"not a {FORMAT} policy file (format {found!r})")
         method, n = state["method"], int(state["num_uavs"])
         options = dict(state.get("helper_options", {}))
         helper = HelperBank(method, n, int(state["embed_dim"]), **options)
@@ -140,9 +149,9 @@ class Policy:
         try:
             state = torch.load(Path(path), map_location="cpu", weights_only=True)
         except FileNotFoundError:
-            raise ValueError(f"{path}: no such policy file") from None
+            raise UserError(str(path), "no such policy file") from None
         except Exception as exc:  # a corrupt or foreign file: say which one
-            raise ValueError(f"{path}: cannot load policy ({exc})") from None
+            raise UserError(str(path), f"cannot load policy ({exc})") from None
         return cls.from_state(state, str(path))
 
 
@@ -178,8 +187,8 @@ def load_shipped(method: str, scenario: str | None = None) -> Policy:
     path = shipped_path(method, scenario)
     if not path.exists():
         have = ", ".join(shipped_methods(scenario)) or "none"
-        raise ValueError(
-            f"method: no shipped policy for {method!r} in policies/{shipped_scenario(scenario)} "
-            f"(shipped: {have}); train one with `cosim train` and pass --policy"
-        )
+        raise UserError(
+            "method", f"no shipped policy for {method!r} in policies/"
+                      f"{shipped_scenario(scenario)} (shipped: {have}); train one with `cosim "
+                      "train` and pass --policy")
     return Policy.load(path)

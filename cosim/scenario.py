@@ -27,13 +27,14 @@ from pydantic import (
 )
 
 from agents.spaces import OBS_DIM
+from cosim.errors import UserError
 from helper.method import Method
 
 SWEEP_SPECIAL_KEYS = ("method", "seed")
 
 
-class ScenarioError(ValueError):
-    """A scenario that cannot be used; the message names the key and the value."""
+class ScenarioError(UserError):
+    """A scenario that cannot be used; it names the dotted key and the value (see UserError)."""
 
 
 class _KeyedError(ValueError):
@@ -324,6 +325,18 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
     return "\n".join(lines)
 
 
+def _validation_error(err: ValidationError, source: str) -> ScenarioError:
+    """One ScenarioError for every mistake pydantic found; its key and value are the first's."""
+    first = err.errors()[0]
+    keyed = (first.get("ctx") or {}).get("error")
+    if isinstance(keyed, _KeyedError):
+        key, value = keyed.key, keyed.value
+    else:
+        key, value = ".".join(str(p) for p in first["loc"]), first.get("input")
+    message = first["msg"].removeprefix("Value error, ")
+    return ScenarioError(key, message, value, text=_format_validation_error(err, source))
+
+
 def parse_yaml(text: str, source: str = "<string>") -> dict:
     try:
         data = yaml.safe_load(text)
@@ -331,11 +344,11 @@ def parse_yaml(text: str, source: str = "<string>") -> dict:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
         problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError(f"{source}: invalid YAML at {where}: {problem}") from None
+        raise ScenarioError(source, f"invalid YAML at {where}: {problem}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ScenarioError(f"{source}: a scenario must be a mapping (got {type(data).__name__})")
+        raise ScenarioError(source, f"a scenario must be a mapping (got {type(data).__name__})")
     return data
 
 
@@ -343,7 +356,7 @@ def from_dict(data: dict, source: str = "<scenario>") -> Scenario:
     try:
         scn = Scenario.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(_format_validation_error(err, source)) from None
+        raise _validation_error(err, source) from None
     _check_sweep(scn, source)
     return scn
 
@@ -354,7 +367,7 @@ def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
+        raise ScenarioError(str(path), f"cannot read scenario file ({exc.strerror})") from None
     data = parse_yaml(text, str(path))
     if overrides:
         data = apply_overrides(data, overrides)
@@ -365,7 +378,7 @@ def builtin_path(name: str = "paper") -> Path:
     """Path of a scenario shipped inside the package (paper, smoke)."""
     with resources.as_file(resources.files("cosim") / "scenarios" / f"{name}.yaml") as p:
         if not p.exists():
-            raise ScenarioError(f"no built-in scenario named {name!r}")
+            raise ScenarioError("scenario", "no built-in scenario of this name", name)
         return p
 
 
@@ -379,19 +392,20 @@ def set_dotted(data: dict, key: str, value: Any) -> None:
     for part in parts[:-1]:
         child = node.setdefault(part, {})
         if not isinstance(child, dict):
-            raise ScenarioError(f"{key}: {part!r} is not a section (it holds {child!r})")
+            raise ScenarioError(key, f"{part!r} is not a section (it holds {child!r})")
         node = child
     node[parts[-1]] = value
 
 
-def parse_assignment(text: str) -> tuple[str, Any]:
-    """`KEY=VALUE` with VALUE parsed as YAML (so numbers, lists and booleans work)."""
+def parse_assignment(text: str, option: str = "--set") -> tuple[str, Any]:
+    """`KEY=VALUE` with VALUE parsed as YAML (so numbers, lists and booleans work); errors
+    name `option`, the command-line option it came from."""
     if "=" not in text:
-        raise ScenarioError(f"--set {text!r}: expected KEY=VALUE")
+        raise ScenarioError(option, "expected KEY=VALUE", text)
     key, raw = text.split("=", 1)
     key = key.strip()
     if not key:
-        raise ScenarioError(f"--set {text!r}: empty key")
+        raise ScenarioError(option, "empty key", text)
     try:
         value = yaml.safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError:
@@ -416,15 +430,14 @@ def _check_sweep(scn: Scenario, source: str) -> None:
     base = scn.model_dump(mode="json", exclude={"sweep"})
     for key, values in scn.sweep.items():
         if not values:
-            raise ScenarioError(f"{source}: sweep.{key}: needs at least one value (got [])")
+            raise ScenarioError(f"sweep.{key}", "needs at least one value", [], source=source)
         _resolve_key(base, key, source)
         for i, value in enumerate(values):
             trial = apply_overrides(base, {key: value})
             try:
                 Scenario.model_validate(trial)
             except ValidationError as err:
-                detail = _format_validation_error(err, f"{source}: sweep.{key}[{i}]")
-                raise ScenarioError(detail) from None
+                raise _validation_error(err, f"{source}: sweep.{key}[{i}]") from None
 
 
 def _resolve_key(base: dict, key: str, source: str) -> None:
@@ -435,9 +448,8 @@ def _resolve_key(base: dict, key: str, source: str) -> None:
     for part in key.split("."):
         walked.append(part)
         if not isinstance(node, dict) or part not in node:
-            raise ScenarioError(
-                f"{source}: sweep.{key}: unknown key {'.'.join(walked)!r}"
-            )
+            raise ScenarioError(f"sweep.{key}", f"unknown key {'.'.join(walked)!r}",
+                                source=source)
         node = node[part]
 
 

@@ -58,3 +58,87 @@ def test_readme_documents_every_scenario_key():
 
     readme = (ROOT / "README.md").read_text()
     assert reference_markdown() in readme
+
+
+# ------------------------------------------------------------------ user errors versus bugs
+def test_bad_set_value_exits_2_naming_the_key_without_traceback():
+    out = cosim("validate", "scenarios/smoke.yaml", "--set", "world.num_uavs=many")
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith("cosim validate: error: ")
+    assert "world.num_uavs" in out.stderr and "'many'" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_an_internal_value_error_is_a_bug_with_its_traceback(monkeypatch, capsys):
+    import pytest
+
+    from cosim import cli
+    from cosim.jobs import table
+
+    def broken(*args, **kwargs):
+        raise ValueError("internal inconsistency")
+
+    monkeypatch.setattr(table, "table1", broken)
+    with pytest.raises(ValueError, match="internal inconsistency"):  # not turned into exit 2
+        cli.main(["table", "--json"])
+    capsys.readouterr()
+    # as a user meets it: exit status 1 and the traceback
+    script = ("import sys; from cosim.jobs import table\n"
+              "def broken(*a, **k): raise ValueError('internal inconsistency')\n"
+              "table.table1 = broken\n"
+              "from cosim.cli import main; sys.exit(main(['table']))\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         cwd=ROOT)
+    assert out.returncode == 1
+    assert "Traceback" in out.stderr and "internal inconsistency" in out.stderr
+
+
+def test_user_error_carries_key_and_value():
+    from cosim.errors import UserError
+    from cosim.scenario import ScenarioError, load
+
+    err = UserError("--episodes", "must be >= 1", 0)
+    assert (err.key, err.value, str(err)) == ("--episodes", 0, "--episodes: must be >= 1 (got 0)")
+    try:
+        load(ROOT / "scenarios" / "smoke.yaml", ["radio.bandwidth_hz=-1"])
+    except ScenarioError as exc:
+        assert isinstance(exc, UserError)
+        assert (exc.key, exc.value) == ("radio.bandwidth_hz", -1)
+    else:
+        raise AssertionError("a negative bandwidth was accepted")
+
+
+# ------------------------------------------------------------------ cosim run: conflicting options
+CONFLICTS = [
+    (("--policy", "a.pt", "--policy-dir", "pols"), ("--policy", "--policy-dir")),
+    (("--processes", "--transport", "direct"), ("--processes", "--transport")),
+    (("--listen", "tcp/127.0.0.1:7447", "--transport", "direct"), ("--listen", "--transport")),
+    (("--address", "ray://x:10001"), ("--address", "--backend")),
+    (("--address", "ray://x:10001", "--backend", "local"), ("--address", "--backend")),
+    (("--no-sweep", "--resume"), ("--resume", "--no-sweep")),
+    (("--no-sweep", "--only", "seed=1"), ("--only", "--no-sweep")),
+    (("--no-sweep", "--jobs", "2"), ("--jobs", "--no-sweep")),
+    (("--no-sweep", "--policy-dir", "pols"), ("--policy-dir", "--no-sweep")),
+    (("--no-sweep", "--backend", "ray"), ("--backend", "--no-sweep")),
+    (("--no-sweep", "--no-report"), ("--no-report", "--no-sweep")),
+]
+
+
+def test_run_refuses_conflicting_options_before_any_work(tmp_path, capsys):
+    from cosim.cli import main
+
+    out = tmp_path / "x"
+    for extra, names in CONFLICTS:
+        # a scenario that does not exist: the conflict is found before it is read
+        code = main(["run", str(tmp_path / "missing.yaml"), "--out", str(out), *extra])
+        err = capsys.readouterr().err
+        assert code == 2, (extra, err)
+        assert err.startswith("cosim run: error: ") and all(n in err for n in names), (extra, err)
+    assert not out.exists()
+
+
+def test_run_help_groups_its_options():
+    out = cosim("run", "--help")
+    assert out.returncode == 0
+    for group in ("single run:", "sweep:", "transport:", "outputs:"):
+        assert group in out.stdout

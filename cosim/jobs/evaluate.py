@@ -30,17 +30,19 @@ episodes", not "impossible".
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
 
+from cosim.errors import UserError
 from cosim.plant.metrics import summarize
 from cosim.plant.world import World
 from cosim.policy import Policy, load_shipped
 from cosim.scenario import Scenario
 
 __all__ = ["EVAL_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "ABLATIONS", "evaluate",
-           "evaluate_policy", "rollout", "summary_with_intervals", "paired_differences",
+           "evaluate_policy", "fly", "rollout", "summary_with_intervals", "paired_differences",
            "JSON_KEYS"]
 
 EVAL_SEED_OFFSET = 7_777_777
@@ -75,6 +77,29 @@ def _ablate(messages: str, m: torch.Tensor, first: torch.Tensor | None,
 
 
 @torch.no_grad()
+def fly(world: World, policy: Policy, obs: torch.Tensor, dt: float, gen: torch.Generator,
+        messages: str = "perfect", shuffle_gen: torch.Generator | None = None,
+        on_round: Callable[[World, torch.Tensor | None], None] | None = None) -> None:
+    """The perfect-channel control loop: fly every environment of the freshly reset ``world``
+    (``obs``: its observations) to its end with deterministic actions, every message delivered
+    at once and replaced as ``messages`` says (module docstring). ``on_round(world,
+    attention)`` is called before each step with that round's helper attention scores
+    ``(E, N, H, N)`` (None for a method without)."""
+    agents, helper = policy.agents, policy.helper
+    first = None
+    while not bool(world.done.all()):
+        flying = ~world.done[:, None] & ~world.arrived
+        x = agents.actor_embed(obs)
+        m, attention = helper("policy", x, flying)
+        if first is None:
+            first = m.clone()
+        if on_round is not None:
+            on_round(world, attention)
+        a, _ = agents.act(x, _ablate(messages, m, first, shuffle_gen), deterministic=True)
+        obs, _, _ = world.step(a, dt, gen)
+
+
+@torch.no_grad()
 def rollout(
     scn: Scenario,
     policy: Policy,
@@ -89,29 +114,19 @@ def rollout(
     :data:`VALIDATION_SEED_OFFSET`)."""
     k = int(scn.evaluation.episodes if episodes is None else episodes)
     if k < 1:
-        raise ValueError(f"--episodes: must be >= 1, got {k}")
+        raise UserError("--episodes", "must be >= 1", k)
     if messages not in ABLATIONS:
-        raise ValueError(f"--messages: must be one of {', '.join(ABLATIONS)}, got {messages!r}")
+        raise UserError("--messages", f"must be one of {', '.join(ABLATIONS)}", messages)
     params = scn.world
-    why = policy.mismatch(params.num_uavs, params.obs_dim)
-    if why:
-        raise ValueError(why)
+    misfit = policy.misfit(params.num_uavs, params.obs_dim)
+    if misfit is not None:
+        raise misfit
     base = int(scn.seed if seed is None else seed)
     gen = torch.Generator().manual_seed(base + (EVAL_SEED_OFFSET if offset is None else offset))
     shuffle_gen = torch.Generator().manual_seed(base + _SHUFFLE_STREAM)
     world = World(params, n_envs=k)
     obs = world.reset(gen)
-    dt = float(scn.control.training_interval_s)
-    agents, helper = policy.agents, policy.helper
-    first = None
-    while not bool(world.done.all()):
-        flying = ~world.done[:, None] & ~world.arrived
-        x = agents.actor_embed(obs)
-        m, _ = helper("policy", x, flying)
-        if first is None:
-            first = m.clone()
-        a, _ = agents.act(x, _ablate(messages, m, first, shuffle_gen), deterministic=True)
-        obs, _, _ = world.step(a, dt, gen)
+    fly(world, policy, obs, float(scn.control.training_interval_s), gen, messages, shuffle_gen)
     out = world.metrics()
     out["final_position_m"] = world.position.clone()  # where each UAV ended (or landed)
     return out
@@ -212,9 +227,8 @@ def evaluate(
     differences of this run to that one over the same starts."""
     policy = load_shipped(method, scn.name) if policy_path is None else Policy.load(policy_path)
     if policy.method != method:
-        raise ValueError(
-            f"--method: the policy file holds a {policy.method!r} policy, not {method!r}"
-        )
+        raise UserError("--method", f"the policy file holds a {policy.method!r} policy",
+                        method)
     m = rollout(scn, policy, episodes=episodes, seed=seed, messages=messages)
     out = summary_with_intervals(m)
     out["messages"] = messages
@@ -222,3 +236,36 @@ def evaluate(
         ref = rollout(scn, policy, episodes=episodes, seed=seed, messages=compare)
         out["paired"] = {"against": compare, **paired_differences(m, ref)}
     return out
+
+
+def result_table(result: dict[str, Any], method: str, scenario_name: str, messages: str) -> Any:
+    """``cosim evaluate``'s table of :func:`evaluate`'s result: the metrics with their 95 %
+    intervals, and the paired differences when there are any."""
+    from rich.table import Table
+
+    table = Table(title=f"{method} on {scenario_name!r}: perfect channel, {messages} messages, "
+                        f"{result['episodes']} held-out starts, deterministic actions")
+    table.add_column("metric", style="bold")
+    table.add_column("value", justify="right")
+    table.add_column("95 % interval", justify="right")
+
+    def ci(key: str, fmt: str) -> str:
+        lo, hi = result[f"{key}_ci95"]
+        return f"[{lo:{fmt}}, {hi:{fmt}}]"
+
+    table.add_row("arrived fraction", f"{result['arrived_fraction']:.3f}",
+                  ci("arrived_fraction", ".3f"))
+    table.add_row("collision risk", f"{result['collision_risk']:.4f}", ci("collision_risk", ".4f"))
+    table.add_row("collision events", f"{result['collision_events']}", "")
+    table.add_row("travel time, mean over UAVs (s)", f"{result['travel_time_mean_s']:.2f}",
+                  ci("travel_time_mean", ".2f"))
+    table.add_row("travel time, max over UAVs (s)", f"{result['travel_time_max_s']:.2f}", "")
+    if "paired" in result:
+        pr = result["paired"]
+        for key, label, fmt in (("collision_risk", "collision risk", ".4f"),
+                                ("arrived_fraction", "arrived fraction", ".3f"),
+                                ("travel_time_mean", "travel time, mean (s)", ".2f")):
+            lo, hi = pr[f"{key}_ci95"]
+            table.add_row(f"Δ {label} vs {pr['against']}", f"{pr[key]:+{fmt}}",
+                          f"[{lo:+{fmt}}, {hi:+{fmt}}]")
+    return table

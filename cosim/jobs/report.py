@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from cosim.atomic import write_text_atomic
+from cosim.errors import UserError
 from cosim.jobs.figures import (  # noqa: F401  (re-exported: the report's public names)
     ABLATION_ORDER,
     METHOD_LABEL,
@@ -89,11 +90,11 @@ def load_run(root: str | Path) -> RunData:
     `ablation` column is the `message.ablation` of its cell."""
     root = Path(root)
     if not root.is_dir():
-        raise ValueError(f"{root}: not a run or sweep folder")
+        raise UserError(str(root), "not a run or sweep folder")
     cells = sorted(p for p in (root / "cells").glob("*") if (p / "episodes.csv").exists())
     folders = cells or ([root] if (root / "episodes.csv").exists() else [])
     if not folders:
-        raise ValueError(f"{root}: no episodes.csv here or in {root / 'cells'}/*")
+        raise UserError(str(root), f"no episodes.csv here or in {root / 'cells'}/*")
     episodes, messages = [], []
     for folder in folders:
         ep = pd.read_csv(folder / "episodes.csv")
@@ -128,6 +129,7 @@ def trajectory_rollout(scn, policy, seed: int = 0) -> dict:
     halfway to the first arrival, when the UAVs still fly together."""
     import torch
 
+    from cosim.jobs.evaluate import fly
     from cosim.plant.world import World
 
     mode = scn.world.start.mode
@@ -140,17 +142,15 @@ def trajectory_rollout(scn, policy, seed: int = 0) -> dict:
     gen = torch.Generator().manual_seed(int(seed))
     world = World(cfg, n_envs=1)
     obs = world.reset(gen)
-    dt = float(scn.control.training_interval_s)
-    positions, scores, times = [world.position[0].clone()], [], []
-    with torch.no_grad():
-        while not bool(world.done.all()):
-            x = policy.agents.actor_embed(obs)
-            m, att = policy.helper("policy", x, ~world.done[:, None] & ~world.arrived)
-            a, _ = policy.agents.act(x, m, deterministic=True)
-            times.append(float(world.time_s[0]))
-            scores.append(None if att is None else att[0].clone())
-            obs, _, _ = world.step(a, dt, gen)
-            positions.append(world.position[0].clone())
+    positions, scores, times = [], [], []
+
+    def record(world, att) -> None:  # before each step: where the UAVs are, what they attend
+        positions.append(world.position[0].clone())
+        times.append(float(world.time_s[0]))
+        scores.append(None if att is None else att[0].clone())
+
+    fly(world, policy, obs, float(scn.control.training_interval_s), gen, on_round=record)
+    positions.append(world.position[0].clone())
     pos = torch.stack(positions).numpy()
     first = np.nanmin(world.arrival_time_s[0].numpy()) if bool(world.arrived.any()) else times[-1]
     idx = int(np.clip(np.searchsorted(times, first / 2.0), 0, len(times) - 1))

@@ -18,7 +18,6 @@ of the episodes completed so far.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 import time
 from datetime import datetime, timezone
@@ -27,19 +26,20 @@ from typing import Any
 
 import numpy as np
 
-from cosim import scenario as scn_mod
 from cosim.atomic import (
     write_csv_atomic,
     write_json_atomic,
     write_parquet_atomic,
     write_text_atomic,
 )
+from cosim.errors import UserError
+from cosim.jobs.manifest import run_manifest
+from cosim.jobs.progress import RunProgress
 from cosim.policy import Policy, load_shipped, shipped_path
-from cosim.provenance import command_line, git_revision, versions
-from cosim.runtime.runtime import EpisodeResult, RoundInfo, Runtime, RuntimeOptions
+from cosim.runtime import EpisodeResult, Runtime, RuntimeOptions
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
 
-__all__ = ["run_command", "run_scenario", "episode_row", "write_outputs"]
+__all__ = ["RuntimeOptions", "run_scenario", "episode_row", "write_outputs"]
 
 EPISODE_COLUMNS = (
     "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "scenario_seed", "seed",
@@ -49,14 +49,6 @@ EPISODE_COLUMNS = (
     "lost_ul", "lost_dl", "lost_act", "drops",
 )
 # "seed" is the episode's own seed (derived from scenario_seed and the episode index).
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
@@ -156,17 +148,17 @@ def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict) 
 
 def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
     if path is None:
-        policy = load_shipped(scn.method, scn.name)  # ValueError naming `method` if none
+        policy = load_shipped(scn.method, scn.name)  # UserError naming `method` if none
         ppath = shipped_path(scn.method, scn.name)
     else:
         policy, ppath = Policy.load(path), Path(path)
     if policy.method != scn.method:
-        raise ValueError(f"method: the policy {ppath.name} is for {policy.method!r}, the scenario "
-                         f"says {scn.method!r} (got {scn.method!r}); pass --set "
-                         f"method={policy.method}")
-    why = policy.mismatch(scn.world.num_uavs, scn.world.obs_dim)
-    if why:
-        raise ValueError(f"{why} (policy {ppath.name})")
+        raise UserError("method", f"the policy {ppath.name} is for {policy.method!r}, the "
+                        f"scenario says {scn.method!r}; pass --set method={policy.method}",
+                        scn.method)
+    misfit = policy.misfit(scn.world.num_uavs, scn.world.obs_dim, f"policy {ppath.name}")
+    if misfit is not None:
+        raise misfit
     return policy, ppath
 
 
@@ -183,7 +175,7 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     options = options or RuntimeOptions()
     episodes = int(episodes or scn.evaluation.episodes)
     if episodes < 1:
-        raise ValueError(f"--episodes: must be >= 1 (got {episodes})")
+        raise UserError("--episodes", "must be >= 1", episodes)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if trace:
@@ -196,7 +188,7 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     t0 = time.perf_counter()
     results: list[EpisodeResult] = []
     interrupted = False
-    bar = _Progress(episodes, scn.world.horizon_s, enabled=progress)
+    bar = RunProgress(episodes, scn.world.horizon_s, enabled=progress)
     try:
         with bar, Runtime(scn, policy, policy_path=ppath, options=options) as rt:
             for e in range(episodes):
@@ -208,21 +200,10 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        manifest = {
-            "tool": "uav-cosim run", "scenario_name": scn.name, "scenario_source": source,
-            "scenario_hash": scn.short_hash(),
-            "scenario": scn.model_dump(mode="json", exclude={"sweep"}),
-            "sweep_expanded": False, "method": scn.method,
-            "policy": {"path": str(ppath), "sha256": _sha256(ppath),
-                       "trained": policy.meta.get("trained")},
-            "seed": scn.seed, "episodes_requested": episodes, "transport": transport,
-            "listen": list(options.listen), "trace": trace, "versions": versions(),
-            "git": git_revision(),
-            "command": list(command if command is not None else command_line()),
-            "started_utc": started.isoformat(), "wall_time_s": time.perf_counter() - t0,
-            "interrupted": interrupted,
-            "episode_seed_rule": "numpy SeedSequence([scenario.seed, episode]).generate_state(1)",
-        }
+        manifest = run_manifest(
+            scn, source=source, policy=policy, policy_path=ppath, episodes=episodes,
+            transport=transport, listen=options.listen, trace=trace, command=command,
+            started=started, wall_time_s=time.perf_counter() - t0, interrupted=interrupted)
         write_outputs(out, scn, results, manifest)
     if interrupted:
         raise KeyboardInterrupt
@@ -236,81 +217,3 @@ def _chain(*fns):
         for f in fns:
             f(info)
     return call
-
-
-class _Progress:
-    """A rich progress bar over simulated time, with rounds per wall second and the ETA."""
-
-    def __init__(self, episodes: int, horizon_s: float, enabled: bool = True):
-        self.enabled = enabled
-        self.horizon = float(horizon_s)
-        self.episodes = episodes
-        self.rounds = 0
-        self.t0 = time.perf_counter()
-        self._last = 0.0
-        if enabled:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self.progress = Progress(
-                TextColumn("[bold]{task.description}"), BarColumn(),
-                TextColumn("{task.fields[rps]:>7} rounds/s"), TimeElapsedColumn(),
-                TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True),
-                transient=False)
-            self.task = self.progress.add_task(f"episode 1/{episodes}", total=episodes * horizon_s,
-                                               rps="-")
-
-    def __enter__(self):
-        if self.enabled:
-            self.progress.start()
-        return self
-
-    def __exit__(self, *exc):
-        if self.enabled:
-            self.progress.stop()
-
-    def on_round(self, info: RoundInfo) -> None:
-        self.rounds += 1
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now - self._last < 0.1 and not info.done:
-            return
-        self._last = now
-        rps = self.rounds / max(now - self.t0, 1e-9)
-        done = info.episode * self.horizon + min(info.t_s + info.interval_s, self.horizon)
-        self.progress.update(self.task, completed=done, rps=f"{rps:.0f}",
-                             description=f"episode {info.episode + 1}/{self.episodes}")
-
-    def episode_done(self, e: int) -> None:
-        if self.enabled:
-            self.progress.update(self.task, completed=(e + 1) * self.horizon)
-
-
-def run_command(args) -> int:
-    """The `cosim run` subcommand (see cosim/cli.py for the flags)."""
-    source = args.scenario or "embedded paper scenario"
-    scn = scn_mod.load(args.scenario or scn_mod.builtin_path("paper"), args.set)
-    if args.out is None:
-        args.out = str(Path("results") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    if scn.sweep and not args.no_sweep:
-        from cosim.jobs.sweep import sweep_command
-
-        return sweep_command(args, scn, source)
-    if args.only or args.resume:
-        raise ValueError("--only / --resume: apply to sweeps; this run has no sweep to expand")
-    options = RuntimeOptions(transport=args.transport, processes=args.processes,
-                             listen=tuple(args.listen or ()))
-    results = run_scenario(scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
-                           options=options, trace=not args.no_trace, source=source,
-                           progress=not args.quiet)
-    print(f"cosim run: {len(results)} episode(s) -> {args.out} "
-          f"(episodes.csv, messages.parquet, energy.csv, manifest.json, report.md"
-          + (", traces/" if not args.no_trace else "") + ")")
-    return 0

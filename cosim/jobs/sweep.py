@@ -30,7 +30,8 @@ import pandas as pd
 
 from cosim import scenario as scn_mod
 from cosim.atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
-from cosim.provenance import command_line, git_revision, versions
+from cosim.errors import UserError
+from cosim.jobs.manifest import sweep_manifest
 
 CELL_MARKER = "cell.json"
 
@@ -58,7 +59,7 @@ def parse_only(filters: Iterable[str]) -> dict[str, list[Any]]:
     """`--only KEY=VALUE` (repeatable; several values of one key are alternatives)."""
     out: dict[str, list[Any]] = {}
     for text in filters:
-        key, value = scn_mod.parse_assignment(text)
+        key, value = scn_mod.parse_assignment(text, "--only")
         out.setdefault(key, []).append(value)
     return out
 
@@ -73,13 +74,13 @@ def plan(scn: scn_mod.Scenario, only: Iterable[str] = (), no_sweep: bool = False
     for key in filters:
         if key not in scn.sweep:
             swept = ", ".join(scn.sweep) or "none"
-            raise scn_mod.ScenarioError(f"--only {key}: not a swept key (swept: {swept})")
+            raise UserError(f"--only {key}", f"not a swept key (swept: {swept})")
     kept = [
         c for c in cells
         if all(_same(c.overrides[k], vals) for k, vals in filters.items())
     ]
     if not kept:
-        raise scn_mod.ScenarioError(f"--only {' '.join(only)}: matches no cell")
+        raise UserError("--only", "matches no cell", " ".join(only))
     return kept
 
 
@@ -97,7 +98,7 @@ def run_cell_payload(payload: dict[str, Any], progress: Any = None) -> dict[str,
     episode, when given.
     """
     from cosim.jobs.run import run_scenario  # heavy imports (torch, zenoh) only in workers
-    from cosim.runtime.runtime import RuntimeOptions
+    from cosim.runtime import RuntimeOptions
 
     scn = scn_mod.Scenario.model_validate(payload["scenario"])
     work = Path(tempfile.mkdtemp(prefix="cosim-cell-"))
@@ -181,9 +182,8 @@ class _RayBackend:
             import ray
             from ray.util.queue import Queue as RayQueue
         except ImportError:
-            raise ValueError(
-                "--backend ray: Ray is not installed (pip install 'uav-cosim[ray]')"
-            ) from None
+            raise UserError("--backend", "Ray is not installed (pip install 'uav-cosim[ray]')",
+                            "ray") from None
         self.ray = ray
         if not ray.is_initialized():
             if address:
@@ -241,8 +241,8 @@ def run_sweep(
     if not resume and (out / "cells").exists() and any(
         is_finished(out, c) for c in cells
     ):
-        raise ValueError(f"--out {out}: holds finished cells of an earlier sweep; "
-                         "pass --resume to continue it or choose another folder")
+        raise UserError("--out", "holds finished cells of an earlier sweep; pass --resume to "
+                                 "continue it or choose another folder", str(out))
     todo = [c for c in cells if not is_finished(out, c)]
     skipped = [c.cell_id for c in cells if c not in todo]
     episodes_per_cell = options.get("episodes") or scn.evaluation.episodes
@@ -280,21 +280,11 @@ def run_sweep(
         finally:
             be.close(cancel=cancel)
     results_path = combine(out, cells)
-    write_json_atomic(out / "manifest.json", {
-        "kind": "sweep",
-        "scenario": scn.model_dump(mode="json"),
-        "scenario_hash": scn.short_hash(),
-        "cells": [{"cell_id": c.cell_id, "overrides": c.overrides,
-                   "finished": is_finished(out, c)} for c in cells],
-        "failed": failed,
-        "options": options,
-        "backend": backend,
-        "jobs": jobs,
-        "command": command,
-        "versions": versions(),
-        "git": git_revision(),
-        "wall_s": time.time() - t0,
-    })
+    cell_list = [{"cell_id": c.cell_id, "overrides": c.overrides,
+                  "finished": is_finished(out, c)} for c in cells]
+    write_json_atomic(out / "manifest.json", sweep_manifest(
+        scn, cell_list, failed=failed, options=options, backend=backend, jobs=jobs,
+        command=command, wall_s=time.time() - t0))
     return SweepOutcome(cells, ran, skipped, failed, results_path, time.time() - t0)
 
 
@@ -338,86 +328,3 @@ def combine(out: Path, cells: list[Cell]) -> Path | None:
     path = out / "results.parquet"
     write_parquet_atomic(table, path)
     return path
-
-
-# ---------------------------------------------------------------------------- command line
-class SweepProgress:
-    """Two rich bars (cells, episodes) with rate and ETA, fed by run_sweep's events."""
-
-    def __init__(self, enabled: bool = True):
-        self.enabled = enabled
-        self.failed: list[str] = []
-        if enabled:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self.bar = Progress(
-                TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"),
-                TimeRemainingColumn(),
-            )
-
-    def __call__(self, event: str, **kw) -> None:
-        if event == "cell" and not kw["ok"]:
-            self.failed.append(kw["cell_id"])
-        if not self.enabled:
-            return
-        if event == "start":
-            self.bar.start()
-            self.cells = self.bar.add_task("cells", total=kw["todo"], rate="")
-            self.episodes = self.bar.add_task("episodes", total=kw["episodes"], rate="")
-            self.t0 = time.time()
-        elif event == "episode":
-            self.bar.advance(self.episodes)
-            done = self.bar.tasks[self.episodes].completed
-            self.bar.update(self.episodes, rate=f"{done / max(time.time() - self.t0, 1e-9):.2f}/s")
-        elif event == "cell":
-            self.bar.advance(self.cells)
-            if not kw["ok"]:
-                self.bar.console.print(f"[red]cell {kw['cell_id']} failed[/red]: {kw['error']}")
-
-    def stop(self) -> None:
-        if self.enabled and self.bar.live.is_started:
-            self.bar.stop()
-
-
-def sweep_command(args, scn: scn_mod.Scenario, source: str) -> int:
-    """`cosim run` on a scenario with a sweep block: run the cells, combine, report."""
-    import sys
-
-    if args.processes or args.listen:
-        raise ValueError("--processes / --listen: run one cell at a time (add --no-sweep or "
-                         "--only) to attach node processes or observers")
-    if args.policy and len({c.scenario.method for c in plan(scn, args.only)}) > 1:
-        raise ValueError("--policy: one file cannot serve several methods; use --policy-dir")
-    options = {
-        "episodes": args.episodes, "policy": args.policy, "policy_dir": args.policy_dir,
-        "trace": not args.no_trace, "runtime": {"transport": args.transport},
-        "source": source, "command": command_line(),
-    }
-    bar = SweepProgress(enabled=not args.quiet)
-    try:
-        outcome = run_sweep(scn, args.out, options=options, jobs=args.jobs, backend=args.backend,
-                            address=args.address, resume=args.resume, only=args.only,
-                            progress=bar, command=command_line())
-    finally:
-        bar.stop()
-    print(f"cosim run: {len(outcome.cells)} cell(s): {len(outcome.ran)} ran, "
-          f"{len(outcome.skipped)} already finished, {len(outcome.failed)} failed "
-          f"in {outcome.wall_s:.0f} s -> {args.out}/results.parquet")
-    if not args.no_report and outcome.results_path is not None:
-        from cosim.jobs.report import build_report
-
-        md = build_report(args.out)
-        print(f"cosim run: report -> {md} (and {md.with_suffix('.html').name})")
-    if outcome.failed:
-        print(f"cosim run: {len(outcome.failed)} cell(s) failed; see {args.out}/failures/",
-              file=sys.stderr)
-        return 1
-    return 0

@@ -19,7 +19,6 @@ The paper's values are for N = 4; they are reported (with relative differences) 
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 import torch
@@ -187,22 +186,3 @@ def render(rows: dict[str, dict[str, Any]], num_uavs: int) -> Any:
                 end_section=i == len(QUANTITIES) - 1,
             )
     return table
-
-
-def run(args: Any) -> int:
-    """Entry point of ``cosim table``: ``args.json``, ``args.num_uavs``, ``args.methods``.
-
-    Prints the table (or, with ``--json``, ``json.dumps`` of :func:`table1`'s rows) and returns 0.
-    A bad method name raises ``ValueError`` (the CLI maps it to exit status 2).
-    """
-    num_uavs = getattr(args, "num_uavs", None)
-    num_uavs = PAPER_NUM_UAVS if num_uavs is None else num_uavs
-    methods = getattr(args, "methods", None) or DEFAULT_METHODS
-    rows = table1(methods, num_uavs)
-    if getattr(args, "json", False):
-        print(json.dumps(rows))
-    else:
-        from rich.console import Console
-
-        Console().print(render(rows, num_uavs))
-    return 0

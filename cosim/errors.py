@@ -1,0 +1,50 @@
+"""The one exception for input a user can fix (a scenario key, a command-line option, a file).
+
+``cosim`` prints a :class:`UserError` as one line, ``cosim <command>: error: <key>: <message>
+(got <value>)``, and exits 2. Any other exception is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["UserError"]
+
+_NO_VALUE = object()
+
+
+class UserError(ValueError):
+    """Bad user input: the ``key`` at fault (a dotted scenario key, ``--option``, a path), what
+    is wrong with it (``message``) and, when there is one, the offending ``value``.
+
+    ``str()`` is ``"[<source>: ]<key>: <message> (got <value>)"``: ``source`` (the file the
+    key was read from) only when given, ``<key>: `` left out when ``key`` is empty, `` (got
+    ...)`` when no value is given. ``text`` replaces that rendering where one error names
+    several keys (a scenario file with several mistakes); ``key`` and ``value`` then describe
+    the first. It is a ``ValueError``, so callers that expect one keep working."""
+
+    def __init__(self, key: str, message: str, value: Any = _NO_VALUE, *,
+                 source: str | None = None, text: str | None = None) -> None:
+        self.key = key
+        self.message = message
+        self.value = None if value is _NO_VALUE else value
+        self.has_value = value is not _NO_VALUE
+        self.source = source
+        self._text = text
+        super().__init__(str(self))
+
+    def __reduce__(self):  # keep the fields across pickling (sweep worker processes)
+        return (_rebuild, (type(self), self.key, self.message, self.has_value, self.value,
+                           self.source, self._text))
+
+    def __str__(self) -> str:
+        if self._text is not None:
+            return self._text
+        text = f"{self.key}: {self.message}" if self.key else self.message
+        if self.has_value:
+            text = f"{text} (got {self.value!r})"
+        return f"{self.source}: {text}" if self.source else text
+
+
+def _rebuild(cls, key, message, has_value, value, source, text):
+    return cls(key, message, value if has_value else _NO_VALUE, source=source, text=text)

@@ -1,0 +1,251 @@
+"""Training checkpoints and the files saved with them: ``checkpoint.pt`` (everything needed to
+continue exactly), ``policy.pt``, ``policy_best.pt`` and ``validation.csv`` (deterministic
+validation at each checkpoint), ``episodes.csv``, ``curve.png`` and ``manifest.json``.
+
+The functions take the :class:`~cosim.jobs.train.Trainer` whose state they save or restore;
+the file layout is described in :mod:`cosim.jobs.train`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from cosim.atomic import write_bytes_atomic, write_csv_atomic, write_json_atomic
+from cosim.errors import UserError
+from cosim.jobs.manifest import training_manifest
+from cosim.policy import Policy
+from cosim.scenario import Scenario
+
+__all__ = ["CHECKPOINT_FORMAT", "load_state_dict", "plot_curves", "resume", "save",
+           "state_dict", "training_hash", "write_log", "write_manifest"]
+
+CHECKPOINT_FORMAT = "uav-cosim-checkpoint/1"
+CHECKPOINT, POLICY, LOG, CURVE, MANIFEST = (
+    "checkpoint.pt", "policy.pt", "episodes.csv", "curve.png", "manifest.json"
+)
+BEST, VALIDATION = "policy_best.pt", "validation.csv"
+STAT_KEYS = ("q_loss", "v_loss", "pi_loss", "entropy", "alpha", "q_mean")
+LOG_COLUMNS = (
+    "episode", "env_steps", "reward", "collision_risk", "arrived_fraction",
+    "travel_time_mean_s", "travel_time_max_s", "steps", "wall_s", "updates", *STAT_KEYS,
+)
+ARRIVAL_BAR = 0.95  # validation: arrivals count up to this, then collision risk decides
+
+
+RESUME_FREE_KEYS = ("name", "description", "evaluation", "sweep", "radio", "message")
+RESUME_FREE_TRAINING_KEYS = ("episodes", "checkpoint_every", "threads", "validation_episodes")
+
+
+def training_hash(scn: Scenario) -> str:
+    """Hash of the configuration a training run depends on; ``--resume`` requires it to match.
+
+    Left out: labels, the radio, message and evaluation sections and the sweep (training runs
+    under a perfect channel), and the bookkeeping keys ``training.episodes`` (resume with a
+    larger ``--episodes`` to train longer), ``training.checkpoint_every`` and
+    ``training.threads`` (a different thread count is allowed, but only the same one repeats
+    an uninterrupted run bit for bit)."""
+    import hashlib
+
+    data = scn.model_dump(mode="json", exclude=set(RESUME_FREE_KEYS))
+    for key in RESUME_FREE_TRAINING_KEYS:
+        data["training"].pop(key, None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# ---------------------------------------------------------------------------- saving
+def write_log(tr) -> None:
+    """``episodes.csv``: one row per finished episode."""
+    if tr.rows:
+        write_csv_atomic(tr.rows, tr.out / LOG, columns=list(LOG_COLUMNS))
+
+
+def save(tr, validate: bool = True) -> None:
+    """Checkpoint, execution-only policy and learning curve, each written atomically.
+
+    With ``training.validation_episodes`` > 0 (and ``validate``), the policy is first flown
+    deterministically from that many starts of the validation stream; the best so far is
+    written to ``policy_best.pt`` (the most arrivals up to :data:`ARRIVAL_BAR`, then the least
+    collision risk, then arrivals, then the shortest travel time). A Ctrl-C save skips it
+    (the next periodic checkpoint validates)."""
+    tr.out.mkdir(parents=True, exist_ok=True)
+    tr.policy.meta.update({"episodes": tr.episode, "updates": tr.updates})
+    k = int(tr.scn.training.validation_episodes)
+    fresh = not tr.validation or tr.validation[-1]["episode"] != tr.episode
+    if validate and k and fresh:
+        _validate(tr, k)
+    buf = io.BytesIO()
+    torch.save(state_dict(tr), buf)
+    write_bytes_atomic(tr.out / CHECKPOINT, buf.getvalue())
+    tr.policy.save(tr.out / POLICY, execution_only=True)
+    write_log(tr)
+    if tr.rows:
+        plot_curves(tr.rows, tr.out / CURVE, f"{tr.method} on {tr.scn.name}",
+                    tr.validation)
+
+
+def _validate(tr, k: int) -> None:
+    """Fly the policy from ``k`` starts of the validation stream; keep the best so far in
+    ``policy_best.pt`` (see :func:`save`) and every result in ``validation.csv``."""
+    from cosim.jobs.evaluate import VALIDATION_SEED_OFFSET, evaluate_policy
+
+    res = evaluate_policy(tr.scn, tr.policy, episodes=k, seed=tr.seed,
+                          offset=VALIDATION_SEED_OFFSET)
+    row = {"episode": tr.episode, "updates": tr.updates, "wall_s": round(tr.wall_s, 3),
+           **res}
+    tr.validation.append(row)
+    # arrivals first up to the bar (0.95), then the least collision risk: a policy that
+    # arrives by flying through the others must not win over one that avoids them
+    arr = res["arrived_fraction"]
+    key = [min(arr, ARRIVAL_BAR), -res["collision_risk"], arr, -res["travel_time_mean_s"]]
+    if tr.best is None or key > list(tr.best["key"]):
+        tr.best = {**row, "key": key}
+        meta_before = dict(tr.policy.meta)
+        tr.policy.meta["validation"] = dict(row)
+        tr.policy.save(tr.out / BEST, execution_only=True)
+        tr.policy.meta = meta_before
+    write_csv_atomic(tr.validation, tr.out / VALIDATION)
+
+
+def state_dict(tr) -> dict[str, Any]:
+    """Everything the trainer ``tr`` needs to continue exactly, as plain data."""
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "method": tr.method,
+        "seed": tr.seed,
+        "scenario_hash": tr.scn.short_hash(),
+        "training_hash": training_hash(tr.scn),
+        "episode": tr.episode,
+        "env_steps": tr.env_steps,
+        "wall_s": tr.wall_s,
+        "rows": list(tr.rows),
+        "validation": {"rows": list(tr.validation), "best": tr.best},
+        "policy": tr.policy.to_state(),
+        "learner": tr.learner.state_dict(),
+        "replay": tr.buffer.state_dict(),
+        "generators": {k: g.get_state() for k, g in tr.gens.items()},
+        "world": tr.world.state_dict(),
+        "episodes": {
+            "launched": tr.launched,
+            "running": tr.running.clone(),
+            "obs": tr.obs.clone(),
+            "ep_return": tr.ep_return.clone(),
+            "stat_sums": {k: v.clone() for k, v in tr.stat_sums.items()},
+            "stat_count": tr.stat_count,
+        },
+    }
+
+
+def load_state_dict(tr, state: dict[str, Any], source: str) -> None:
+    """Continue from ``state`` (:func:`state_dict`), which must come from the same method,
+    seed and training configuration."""
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise UserError(source, f"not a {CHECKPOINT_FORMAT} file")
+    for key, mine in (("method", tr.method), ("seed", tr.seed),
+                      ("training_hash", training_hash(tr.scn))):
+        if state[key] != mine:
+            what = {"method": "--method", "seed": "--seed",
+                    "training_hash": "scenario (configuration hash of what training "
+                                     "depends on)"}[key]
+            raise UserError(what, f"the checkpoint in {source} was made with {key} "
+                                  f"{state[key]!r}, this run has {mine!r}")
+    loaded = Policy.from_state(state["policy"], source)
+    tr.policy.agents.load_state_dict(loaded.agents.state_dict())
+    tr.policy.helper.load_state_dict(loaded.helper.state_dict())
+    tr.policy.meta.update(loaded.meta)
+    tr.learner.load_state_dict(state["learner"])
+    tr.buffer.load_state_dict(state["replay"])
+    for k, g in tr.gens.items():
+        g.set_state(state["generators"][k])
+    tr.world.load_state_dict(state["world"])
+    tr.episode = int(state["episode"])
+    tr.env_steps = int(state["env_steps"])
+    tr.wall_s = float(state["wall_s"])
+    tr.rows = [dict(r) for r in state["rows"]]
+    val = state.get("validation") or {"rows": [], "best": None}
+    tr.validation = [dict(r) for r in val["rows"]]
+    tr.best = None if val["best"] is None else dict(val["best"])
+    eps = state["episodes"]
+    tr.launched = int(eps["launched"])
+    tr.running = eps["running"].clone()
+    tr.obs = eps["obs"].clone()
+    tr.ep_return = eps["ep_return"].clone()
+    tr.stat_sums = {k: eps["stat_sums"][k].clone() for k in STAT_KEYS}
+    tr.stat_count = int(eps["stat_count"])
+
+
+def resume(tr) -> None:
+    """Load ``DIR/checkpoint.pt`` into the trainer ``tr``."""
+    path = tr.out / CHECKPOINT
+    if not path.exists():
+        raise UserError("--resume", f"no checkpoint at {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise UserError("--resume", f"cannot load {path} ({exc})") from None
+    load_state_dict(tr, state, str(path))
+
+
+def write_manifest(tr, command: list[str], resumed: bool) -> None:
+    """``manifest.json`` of the run (a resume adds itself to its ``resumed`` list)."""
+    tr.out.mkdir(parents=True, exist_ok=True)
+    path = tr.out / MANIFEST
+    write_json_atomic(path, training_manifest(
+        path, tr.scn, method=tr.method, seed=tr.seed, training_hash=training_hash(tr.scn),
+        command=command, threads=torch.get_num_threads(), resumed=resumed, episode=tr.episode))
+
+
+# ---------------------------------------------------------------------------- curves
+def plot_curves(
+    rows: list[dict[str, Any]],
+    path: str | Path,
+    title: str,
+    validation: list[dict[str, Any]] | None = None,
+) -> None:
+    """Reward, arrived fraction and collision risk per episode (with a moving average), and
+    the deterministic validation results at the checkpoints (dots) when there are any."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cosim.atomic import atomic_path
+
+    ep = [r["episode"] for r in rows]
+    win = max(1, min(50, len(rows) // 10))
+
+    def smooth(vals: list[float]) -> list[float]:
+        out, acc = [], 0.0
+        for i, v in enumerate(vals):
+            acc += v
+            if i >= win:
+                acc -= vals[i - win]
+            out.append(acc / min(i + 1, win))
+        return out
+
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
+    for ax, key, label in zip(
+        axes,
+        ("reward", "arrived_fraction", "collision_risk"),
+        ("episode return (mean over UAVs)", "arrived fraction", "collision risk"),
+        strict=True,
+    ):
+        vals = [r[key] for r in rows]
+        ax.plot(ep, vals, lw=0.5, alpha=0.35, color="tab:blue")
+        ax.plot(ep, smooth(vals), lw=1.5, color="tab:blue", label="training (stochastic)")
+        if validation and key != "reward":
+            ax.plot([r["episode"] for r in validation], [r[key] for r in validation], ".",
+                    ms=4, color="tab:orange", label="validation (deterministic)")
+            ax.legend(loc="best", fontsize=7)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("episode")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)

@@ -1,0 +1,100 @@
+"""`manifest.json`: what a run, a sweep or a training run was made from, built in one place.
+
+Every manifest records the scenario (resolved, and its configuration hash), the command line,
+the package versions and the git revision; each kind adds its own fields. The key names and
+their order are those the files have always had (``git`` in run and sweep manifests,
+``git_revision`` in training manifests).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Iterable
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from cosim.provenance import command_line, git_revision, versions
+
+__all__ = ["EPISODE_SEED_RULE", "file_sha256", "run_manifest", "sweep_manifest",
+           "training_manifest"]
+
+EPISODE_SEED_RULE = "numpy SeedSequence([scenario.seed, episode]).generate_state(1)"
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _scenario(scn, with_sweep: bool = False) -> dict[str, Any]:
+    return scn.model_dump(mode="json") if with_sweep else \
+        scn.model_dump(mode="json", exclude={"sweep"})
+
+
+def run_manifest(scn, *, source: str, policy, policy_path: Path, episodes: int,
+                 transport: str, listen: Iterable[str], trace: bool,
+                 command: list[str] | None, started: datetime, wall_time_s: float,
+                 interrupted: bool) -> dict[str, Any]:
+    """One configuration flown by `cosim run` (the completed episodes are added on writing)."""
+    return {
+        "tool": "uav-cosim run", "scenario_name": scn.name, "scenario_source": source,
+        "scenario_hash": scn.short_hash(), "scenario": _scenario(scn),
+        "sweep_expanded": False, "method": scn.method,
+        "policy": {"path": str(policy_path), "sha256": file_sha256(policy_path),
+                   "trained": policy.meta.get("trained")},
+        "seed": scn.seed, "episodes_requested": episodes, "transport": transport,
+        "listen": list(listen), "trace": trace, "versions": versions(),
+        "git": git_revision(),
+        "command": list(command if command is not None else command_line()),
+        "started_utc": started.isoformat(), "wall_time_s": wall_time_s,
+        "interrupted": interrupted,
+        "episode_seed_rule": EPISODE_SEED_RULE,
+    }
+
+
+def sweep_manifest(scn, cells: list[dict[str, Any]], *, failed: dict[str, str],
+                   options: dict[str, Any], backend: str, jobs: int,
+                   command: list[str] | None, wall_s: float) -> dict[str, Any]:
+    """A sweep: its cells (id, overrides, finished) and the options every cell ran with."""
+    return {
+        "kind": "sweep",
+        "scenario": _scenario(scn, with_sweep=True),
+        "scenario_hash": scn.short_hash(),
+        "cells": cells,
+        "failed": failed,
+        "options": options,
+        "backend": backend,
+        "jobs": jobs,
+        "command": command,
+        "versions": versions(),
+        "git": git_revision(),
+        "wall_s": wall_s,
+    }
+
+
+def training_manifest(path: Path, scn, *, method: str, seed: int, training_hash: str,
+                      command: list[str], threads: int, resumed: bool,
+                      episode: int) -> dict[str, Any]:
+    """A training run; a resume adds an entry to the ``resumed`` list of the manifest at
+    ``path`` (when there is one) instead of starting a new manifest."""
+    entry = {"command": command, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+             "git_revision": git_revision(), "versions": versions(), "threads": threads}
+    if resumed and path.exists():
+        manifest = json.loads(path.read_text())
+        manifest.setdefault("resumed", []).append({**entry, "episode": episode})
+        return manifest
+    return {
+        "method": method,
+        "seed": seed,
+        "scenario_name": scn.name,
+        "scenario_hash": scn.short_hash(),
+        "training_hash": training_hash,
+        **entry,
+        "scenario": _scenario(scn),
+    }
