@@ -77,13 +77,16 @@ class DirectBus:
     nodes send lands in the orchestrator's inbox."""
 
     endpoint = None
-    locators: list[str] = []
 
     def __init__(self, keys: Keys):
         self.keys = keys
         self.routes: dict[str, tuple[NodeHost, str]] = {}
         self.inbox: deque[Sample] = deque()
         self.hosts: dict[str, NodeHost] = {}
+
+    @property
+    def locators(self) -> list[str]:
+        return []
 
     def start_nodes(self, plan: NodePlan) -> None:
         for name in plan.names:
@@ -214,10 +217,6 @@ class ZenohBus:
 
     def node_pid(self, name: str) -> int | None:
         return None if self.processes is None else self.processes.pid(name)
-
-    @property
-    def log_dir(self):
-        return None if self.processes is None else self.processes.log_dir
 
     # ------------------------------------------------------------------ frames
     def send(self, key: str, payload: bytes) -> None:
