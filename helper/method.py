@@ -78,6 +78,11 @@ class Method:
         return self.kind != "none"
 
     @property
+    def has_scores(self) -> bool:
+        """Whether the helper computes attention scores (MHA heads, ISHA iterations)."""
+        return self.kind in ("mha", "isha")
+
+    @property
     def score_axis(self) -> str:
         """What one row of the helper's attention scores is: an MHA head or an ISHA iteration."""
         return "head" if self.kind == "mha" else "iteration"

@@ -25,6 +25,7 @@ from agents.node import ActorWeights, AgentNode
 from cosim.net import wire
 from cosim.net.keys import Keys
 from helper import node as helper_node
+from helper.method import Method
 from helper.node import HelperNode
 
 __all__ = [
@@ -35,7 +36,6 @@ __all__ = [
     "helper_wiring",
     "wiring_for",
     "host_node",
-    "msg_shape_for",
     "make_agent_node",
     "make_helper_node",
 ]
@@ -44,13 +44,6 @@ Publish = Callable[[str, bytes, "int | None"], None]
 K = wire.Kind
 _ANY_UAV = -1  # an accepted sender: any UAV index below the run's N
 _DROPS = (agent_node.Drop, helper_node.Drop)
-
-
-def msg_shape_for(method: str, n_agents: int, msg_dim: int, embed_dim: int = 63) -> tuple:
-    """Wire shape of one m^n: ``(N - 1, embed_dim)`` for Vanilla, ``(msg_dim,)`` otherwise."""
-    if method.strip().lower() == "vanilla":
-        return (n_agents - 1, embed_dim)
-    return (msg_dim,)
 
 
 # ---------------------------------------------------------------------------- wiring
@@ -149,7 +142,8 @@ def make_agent_node(policy, n: int, *, deterministic: bool = True, seed: int | N
     agents = policy.agents
     return AgentNode(
         n, ActorWeights.from_agents(agents, n),
-        msg_shape_for(policy.method, agents.n_agents, agents.msg_dim, agents.embed_dim),
+        Method.parse(policy.method).message_shape(agents.n_agents, agents.msg_dim,
+                                                  agents.embed_dim),
         deterministic=deterministic, seed=seed, ablation=ablation,
     )
 
@@ -158,7 +152,8 @@ def make_helper_node(policy, *, send_attention: bool = False) -> HelperNode:
     agents = policy.agents
     return HelperNode(
         agents.n_agents, policy.helper["policy"],
-        msg_shape_for(policy.method, agents.n_agents, agents.msg_dim, agents.embed_dim),
+        Method.parse(policy.method).message_shape(agents.n_agents, agents.msg_dim,
+                                                  agents.embed_dim),
         embed_dim=agents.embed_dim, send_attention=send_attention,
     )
 

@@ -66,13 +66,14 @@ from cosim.link.channel import RadioChannel
 from cosim.link.emulator import LinkEmulator
 from cosim.net import wire
 from cosim.net.bus import Bus, DirectBus, ZenohBus
-from cosim.net.host import NodePlan, msg_shape_for
+from cosim.net.host import NodePlan
 from cosim.net.keys import Keys
 from cosim.plant.world import World
 from cosim.runtime.inbox import Inbox, expectations, inbox_routes
 from cosim.runtime.options import EpisodeResult, RoundInfo, RuntimeOptions, episode_seed
 from cosim.runtime.round import EpisodeState, RoundContext, control_frame, run_round, trace_poses
 from cosim.trace.writer import TraceWriter
+from helper.method import Method
 
 __all__ = ["RuntimeOptions", "Runtime", "EpisodeResult", "RoundInfo", "episode_seed"]
 
@@ -110,10 +111,11 @@ class Runtime:
         self.keys = Keys(self.run_id)
         agents = policy.agents
         self.embed_dim = agents.embed_dim
-        self.msg_shape = msg_shape_for(self.method, self.n, agents.msg_dim, agents.embed_dim)
+        method = Method.parse(self.method)
+        self.msg_shape = method.message_shape(self.n, agents.msg_dim, agents.embed_dim)
         # a message of size 0 (``none``): no helper, no radio -- the agents act on their own
         self.radio = agents.msg_dim > 0
-        self.has_scores = self.radio and not self.method.strip().lower().startswith("vanilla")
+        self.has_scores = self.radio and method.has_scores
         self.bus: Bus | None = None
         self._ctx: RoundContext | None = None
         self._ep: EpisodeState | None = None
