@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 
 from cosim import scenario as S
+from cosim.errors import UserError
 from cosim.jobs.sweep import plan, run_sweep
 from cosim.policy import Policy
 
@@ -45,9 +46,9 @@ def test_plan_counts_filters_and_errors():
     assert [c.overrides["method"] for c in kept] == ["mha3", "mha3"]
     assert len(plan(scn, only=["method=mha3", "radio.downlink.power_dbm=30"])) == 1
     assert len({c.cell_id for c in plan(scn)}) == 4
-    with pytest.raises(S.ScenarioError, match="not a swept key"):
+    with pytest.raises(UserError, match="--only seed: not a swept key"):
         plan(scn, only=["seed=1"])
-    with pytest.raises(S.ScenarioError, match="matches no cell"):
+    with pytest.raises(UserError, match="--only: matches no cell"):
         plan(scn, only=["method=vanilla"])
 
 

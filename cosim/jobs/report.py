@@ -243,21 +243,9 @@ def _value_md(value: dict | None, notes: list[str], cosim: pd.DataFrame | None) 
     return md
 
 
-def write_report(
-    root: str | Path,
-    *,
-    training_logs: dict[str, pd.DataFrame] | None = None,
-    rollouts: dict | None = None,
-    scenario=None,
-    table1: dict | None = None,
-    value: dict | None = None,
-    value_notes: list[str] | None = None,
-) -> Path:
-    """Write DIR/report.md, DIR/report.html and DIR/report/*.png; return the .md path.
-
-    `value`: :func:`value_of_communication`'s result; `value_notes`: lines said in its
-    section (e.g. the methods left out and why)."""
-    data = load_run(root)
+def _draw_figures(data: RunData, training_logs, rollouts, scenario,
+                  value) -> list[tuple[str, Path]]:
+    """The report's figures (title, PNG path) in the order the report shows them."""
     figdir = data.root / "report"
     figdir.mkdir(exist_ok=True)
     figures: list[tuple[str, Path]] = []
@@ -284,6 +272,26 @@ def write_report(
         if "dl_power_dbm" in data.messages:
             figures.append(("Staleness and age of information",
                             fig_staleness(data.messages, figdir / "staleness.png")))
+    return figures
+
+
+def write_report(
+    root: str | Path,
+    *,
+    training_logs: dict[str, pd.DataFrame] | None = None,
+    rollouts: dict | None = None,
+    scenario=None,
+    table1: dict | None = None,
+    value: dict | None = None,
+    value_notes: list[str] | None = None,
+) -> Path:
+    """Write DIR/report.md, DIR/report.html and DIR/report/*.png; return the .md path.
+
+    `value`: :func:`value_of_communication`'s result; `value_notes`: lines said in its
+    section (e.g. the methods left out and why)."""
+    data = load_run(root)
+    figures = _draw_figures(data, training_logs, rollouts, scenario, value)
+    ep = data.episodes
     cosim_abl = len(data.ablations) > 1
     by = ["method"] + (["ablation"] if cosim_abl else []) + list(data.swept)
     head = headline_table(ep, by)

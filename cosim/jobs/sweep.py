@@ -254,31 +254,7 @@ def run_sweep(
     if todo:
         jobs = max(1, min(jobs, len(todo)))
         be = _RayBackend(jobs, address) if backend == "ray" else _LocalBackend(jobs)
-        by_id = {c.cell_id: c for c in todo}
-        pending = {}
-        cancel = True
-        try:
-            for c in todo:
-                payload = {**options, "cell_id": c.cell_id,
-                           "scenario": c.scenario.model_dump(mode="json")}
-                pending[be.submit(payload)] = c.cell_id
-            while pending:
-                for handle, result in be.wait_any(pending, 0.2):
-                    pending.pop(handle)
-                    cell = by_id[result["cell_id"]]
-                    if result["ok"]:
-                        _store_cell(out, cell, result)
-                        ran.append(cell.cell_id)
-                    else:
-                        failed[cell.cell_id] = result["error"]
-                        _write_failure(out, cell, result)
-                    if progress is not None:
-                        progress("cell", cell_id=cell.cell_id, ok=result["ok"],
-                                 error=result.get("error"))
-                _drain_progress(be.progress, progress)
-            cancel = False
-        finally:
-            be.close(cancel=cancel)
+        _run_cells(be, out, todo, options, progress, ran, failed)
     results_path = combine(out, cells)
     cell_list = [{"cell_id": c.cell_id, "overrides": c.overrides,
                   "finished": is_finished(out, c)} for c in cells]
@@ -286,6 +262,38 @@ def run_sweep(
         scn, cell_list, failed=failed, options=options, backend=backend, jobs=jobs,
         command=command, wall_s=time.time() - t0))
     return SweepOutcome(cells, ran, skipped, failed, results_path, time.time() - t0)
+
+
+def _run_cells(be, out: Path, todo: list[Cell], options: dict[str, Any],
+               progress: Callable[..., Any] | None, ran: list[str],
+               failed: dict[str, str]) -> None:
+    """Submit every cell of `todo` to the backend `be` and store each as it finishes (into
+    `ran`, or `failed` with its error); Ctrl-C or an error cancels the cells not started."""
+    by_id = {c.cell_id: c for c in todo}
+    pending = {}
+    cancel = True
+    try:
+        for c in todo:
+            payload = {**options, "cell_id": c.cell_id,
+                       "scenario": c.scenario.model_dump(mode="json")}
+            pending[be.submit(payload)] = c.cell_id
+        while pending:
+            for handle, result in be.wait_any(pending, 0.2):
+                pending.pop(handle)
+                cell = by_id[result["cell_id"]]
+                if result["ok"]:
+                    _store_cell(out, cell, result)
+                    ran.append(cell.cell_id)
+                else:
+                    failed[cell.cell_id] = result["error"]
+                    _write_failure(out, cell, result)
+                if progress is not None:
+                    progress("cell", cell_id=cell.cell_id, ok=result["ok"],
+                             error=result.get("error"))
+            _drain_progress(be.progress, progress)
+        cancel = False
+    finally:
+        be.close(cancel=cancel)
 
 
 def _drain_progress(q, progress) -> None:
