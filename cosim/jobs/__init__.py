@@ -1,1 +1,3 @@
-"""What users run, as library functions: run, sweep, train, evaluate, report."""
+"""What users run, as library functions (no argparse: the command adapters are in cosim.cli):
+run, sweep, train (+ checkpoint), evaluate, report (+ figures, value), table; manifest and
+progress are shared by run, sweep and train."""
