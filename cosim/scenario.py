@@ -78,6 +78,11 @@ class StartConfig(_Section):
     crossing_angle_jitter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
         0.0, description="crossing: fraction of its slot (2 pi / N) a start angle is spread over"
     )
+    crossing_destination_jitter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+        0.0, description="crossing: destination angle spread uniformly by +- this x 90 degrees "
+        "around the antipodal point (0: antipodal; >0: routes cross off-centre, at places a UAV "
+        "cannot predict from its own state)",
+    )
 
     @model_validator(mode="after")
     def _jitter_inside_radius(self):

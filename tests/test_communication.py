@@ -16,8 +16,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from agents.networks import SACAgents, StackedLinear
+from agents.networks import SACAgents
 from agents.spaces import ACT_DIM
+from agents.stacked import StackedLinear
 from cosim import scenario as scn_mod
 from cosim.jobs.evaluate import paired_differences, rollout, summary_with_intervals
 from cosim.jobs.train import train
@@ -68,6 +69,35 @@ def test_crossing_starts_are_antipodal_on_the_jittered_circle_in_random_slots():
     w2 = World(crossing_params(), n_envs=400)
     w2.reset(gen(0))
     assert torch.equal(w2.position, p) and torch.equal(w2.destination, g)
+
+
+def test_destination_jitter_turns_the_routes_into_off_centre_chords():
+    base = crossing_params()
+    jittered = base.model_copy(update={"start": base.start.model_copy(
+        update={"crossing_destination_jitter": 0.5})})
+    w0, w1 = World(base, n_envs=400), World(jittered, n_envs=400)
+    w0.reset(gen(3))
+    w1.reset(gen(3))
+    c = torch.tensor([500.0, 500.0])
+    # the starts are drawn as without the jitter (its uniforms come after theirs); only the
+    # configurations redrawn for crowding differ
+    same = (w0.position == w1.position).all(-1).all(-1)
+    assert float(same.float().mean()) > 0.8
+    p, g = w1.position, w1.destination
+    # same radius, angle off the antipodal one by at most 45 degrees, and really spread
+    assert torch.allclose(torch.linalg.vector_norm(g - c, dim=-1),
+                          torch.linalg.vector_norm(p - c, dim=-1), atol=1e-3)
+    off = torch.atan2(g[..., 1] - 500, g[..., 0] - 500) - torch.atan2(
+        c[1] - p[..., 1], c[0] - p[..., 0])
+    off = (off + math.pi) % (2 * math.pi) - math.pi
+    assert float(off.abs().max()) <= math.pi / 4 + 1e-4
+    assert float(off.abs().mean()) > math.pi / 16
+    # the routes no longer all pass through the centre
+    chord_gap = torch.abs((g - p)[..., 0] * (p - c)[..., 1] - (g - p)[..., 1] * (p - c)[..., 0]
+                          ) / torch.linalg.vector_norm(g - p, dim=-1)
+    assert float(chord_gap.median()) > 20.0
+    pair = torch.linalg.vector_norm(g[:, :, None] - g[:, None], dim=-1)
+    assert float((pair + 1e9 * torch.eye(8)).min()) >= base.start.min_separation_m
 
 
 def test_each_uav_arrives_at_its_own_destination():

@@ -11,7 +11,11 @@ equal slots with a random rotation; the UAVs take the slots in a random order (s
 tells a UAV nothing about where the others are), each at a uniform angle inside the central
 ``crossing_angle_jitter`` fraction of its slot and at a radius jittered uniformly by
 ``+- crossing_radius_jitter_m``; each flies to the antipodal point of its start (``2 c - p0``),
-so all routes pass near the centre, at times that differ by the jitter.
+so all routes pass near the centre, at times that differ by the jitter. With
+``crossing_destination_jitter`` > 0 the destination is the point of the same radius whose angle
+departs from the antipodal one uniformly by up to +- that fraction of 90 degrees: routes become
+chords that cross off-centre, so no fixed route shape (a roundabout) keeps UAVs apart. Those
+extra uniforms are drawn only when the jitter is on, so antipodal scenarios draw as before.
 """
 
 from __future__ import annotations
@@ -44,9 +48,11 @@ def _pair_norms(pos: torch.Tensor) -> torch.Tensor:
     return torch.linalg.vector_norm(pos[:, :, None, :] - pos[:, None, :, :], dim=-1)
 
 
-def _draw_crossing(sp: StartConfig, n: int, k: int, gen: GeneratorLike, fk: dict) -> torch.Tensor:
-    """One draw of the crossing starts ``(k, n, 2)``: 4 uniforms per UAV (slot order,
-    rotation, angle and radius jitter)."""
+def _draw_crossing(
+    sp: StartConfig, n: int, k: int, gen: GeneratorLike, fk: dict
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One draw of the crossing starts and destinations ``(k, n, 2)``: 4 uniforms per UAV
+    (slot order, rotation, angle and radius jitter), a 5th for the destination jitter."""
     c = torch.tensor(sp.crossing_center_m, **fk)
     u = standard_uniform((k, n, 4), gen, **fk)
     slot = torch.argsort(u[..., 0], dim=-1).to(fk["dtype"])  # a random slot per UAV
@@ -54,22 +60,30 @@ def _draw_crossing(sp: StartConfig, n: int, k: int, gen: GeneratorLike, fk: dict
     within = (u[..., 2] - 0.5) * sp.crossing_angle_jitter
     th = rot + (slot + within) * (2.0 * math.pi / n)
     r = sp.crossing_radius_m + (2.0 * u[..., 3] - 1.0) * sp.crossing_radius_jitter_m
-    return c + torch.stack((r * torch.cos(th), r * torch.sin(th)), dim=-1)
+    pos = c + torch.stack((r * torch.cos(th), r * torch.sin(th)), dim=-1)
+    if sp.crossing_destination_jitter == 0.0:
+        return pos, 2.0 * c - pos
+    v = standard_uniform((k, n), gen, **fk)
+    thd = th + math.pi + (2.0 * v - 1.0) * (sp.crossing_destination_jitter * math.pi / 2.0)
+    return pos, c + torch.stack((r * torch.cos(thd), r * torch.sin(thd)), dim=-1)
 
 
 def _sample_crossing(
     sp: StartConfig, n: int, k: int, gen: GeneratorLike, fk: dict
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Crossing starts and their antipodal destinations, ``(k, n, 2)`` each. A configuration
-    with a pair closer than ``min_separation_m`` is redrawn whole."""
-    c = torch.tensor(sp.crossing_center_m, **fk)
+    """Crossing starts and their destinations, ``(k, n, 2)`` each. A configuration with a pair
+    of starts (or of destinations) closer than ``min_separation_m`` is redrawn whole."""
     lower = _lower_pairs(n, fk["device"])
-    pos = _draw_crossing(sp, n, k, gen, fk)
+    pos, dest = _draw_crossing(sp, n, k, gen, fk)
     for _ in range(MAX_START_RETRIES):
-        bad = ((_pair_norms(pos) < sp.min_separation_m) & lower).any(-1).any(-1)
+        close = (_pair_norms(pos) < sp.min_separation_m) | (
+            _pair_norms(dest) < sp.min_separation_m)
+        bad = (close & lower).any(-1).any(-1)
         if not bool(bad.any()):
-            return pos, 2.0 * c - pos
-        pos = torch.where(bad[:, None, None], _draw_crossing(sp, n, k, gen, fk), pos)
+            return pos, dest
+        new_pos, new_dest = _draw_crossing(sp, n, k, gen, fk)
+        pos = torch.where(bad[:, None, None], new_pos, pos)
+        dest = torch.where(bad[:, None, None], new_dest, dest)
     raise RuntimeError(
         f"could not place {n} UAVs on the crossing circle (min separation "
         f"{sp.min_separation_m} m) after {MAX_START_RETRIES} retries; enlarge "
