@@ -33,6 +33,7 @@ import time
 import torch
 
 from cosim import scenario as S
+from cosim.dotted import apply_overrides
 from cosim.policy import Policy
 from cosim.runtime import Runtime, RuntimeOptions
 
@@ -44,7 +45,7 @@ def _scenario(n: int, paper_links: bool):
     over = {"world.num_uavs": n, "method": "isha3"}
     if not paper_links:
         over.update({"radio.uplink.power_dbm": 60, "radio.downlink.power_dbm": 60})
-    return S.from_dict(S.apply_overrides(base, over))
+    return S.from_dict(apply_overrides(base, over))
 
 
 def _options(mode: str, n: int) -> RuntimeOptions:

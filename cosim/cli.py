@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from cosim import scenario as scn_mod
+from cosim import scenario_docs
 from cosim.errors import UserError
 from helper.method import Method
 
@@ -76,9 +77,9 @@ def cmd_validate(args) -> int:
 # ---------------------------------------------------------------------------- schema
 def cmd_schema(args) -> int:
     if args.markdown:
-        print(scn_mod.reference_markdown(), end="")
+        print(scenario_docs.reference_markdown(), end="")
     else:
-        print(json.dumps(scn_mod.json_schema(), indent=2))
+        print(json.dumps(scenario_docs.json_schema(), indent=2))
     return 0
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["UserError"]
+__all__ = ["UserError", "ScenarioError"]
 
 _NO_VALUE = object()
 
@@ -44,6 +44,10 @@ class UserError(ValueError):
         if self.has_value:
             text = f"{text} (got {self.value!r})"
         return f"{self.source}: {text}" if self.source else text
+
+
+class ScenarioError(UserError):
+    """A scenario that cannot be used; it names the dotted key and the value (see UserError)."""
 
 
 def _rebuild(cls, key, message, has_value, value, source, text):

@@ -1,4 +1,5 @@
-"""Scenario files: the pydantic schema, YAML loading, `--set` overrides and sweep expansion.
+"""Scenario files: the pydantic schema, YAML loading and sweep expansion (the `--set` overrides
+are in cosim.dotted, the generated reference in cosim.scenario_docs).
 
 Every section refuses unknown keys (a typo must never be silently ignored) and every number is
 range-checked. Errors are raised as `ScenarioError`, whose message names the dotted key and the
@@ -7,7 +8,6 @@ offending value, so the CLI can print it and exit 2.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import itertools
 import json
@@ -27,14 +27,11 @@ from pydantic import (
 )
 
 from agents.spaces import OBS_DIM
-from cosim.errors import UserError
+from cosim.dotted import apply_overrides
+from cosim.errors import ScenarioError
 from helper.method import Method
 
 SWEEP_SPECIAL_KEYS = ("method", "seed")
-
-
-class ScenarioError(UserError):
-    """A scenario that cannot be used; it names the dotted key and the value (see UserError)."""
 
 
 class _KeyedError(ValueError):
@@ -387,49 +384,6 @@ def builtin_path(name: str = "paper") -> Path:
         return p
 
 
-# ---------------------------------------------------------------------------- overrides
-def set_dotted(data: dict, key: str, value: Any) -> None:
-    """Set `a.b.c` in a nested dict, creating sections as needed."""
-    parts = key.split(".")
-    if parts[0] == "sweep" and len(parts) > 1:  # sweep entries are keyed by dotted keys
-        parts = ["sweep", ".".join(parts[1:])]
-    node = data
-    for part in parts[:-1]:
-        child = node.setdefault(part, {})
-        if not isinstance(child, dict):
-            raise ScenarioError(key, f"{part!r} is not a section (it holds {child!r})")
-        node = child
-    node[parts[-1]] = value
-
-
-def parse_assignment(text: str, option: str = "--set") -> tuple[str, Any]:
-    """`KEY=VALUE` with VALUE parsed as YAML (so numbers, lists and booleans work); errors
-    name `option`, the command-line option it came from."""
-    if "=" not in text:
-        raise ScenarioError(option, "expected KEY=VALUE", text)
-    key, raw = text.split("=", 1)
-    key = key.strip()
-    if not key:
-        raise ScenarioError(option, "empty key", text)
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
-    return key, value
-
-
-def apply_overrides(data: dict, assignments: list[str] | dict[str, Any]) -> dict:
-    """A copy of `data` with the assignments applied (dotted keys)."""
-    out = copy.deepcopy(data)
-    if isinstance(assignments, dict):
-        items = assignments.items()
-    else:
-        items = map(parse_assignment, assignments)
-    for key, value in items:
-        set_dotted(out, key, value)
-    return out
-
-
 # ---------------------------------------------------------------------------- sweeps
 def _check_sweep(scn: Scenario, source: str) -> None:
     base = scn.model_dump(mode="json", exclude={"sweep"})
@@ -476,40 +430,3 @@ def cell_count(scn: Scenario) -> int:
     for values in scn.sweep.values():
         n *= len(values)
     return n
-
-
-def json_schema() -> dict:
-    schema = Scenario.model_json_schema()
-    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
-    schema["title"] = "uav-cosim scenario"
-    return schema
-
-
-def reference_markdown() -> str:
-    """The scenario reference (every key, type, default, meaning) as a Markdown table."""
-    schema = json_schema()
-    rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
-
-    def kind(prop):
-        if "enum" in prop:
-            return "one of " + ", ".join(f"`{v}`" for v in prop["enum"])
-        if "anyOf" in prop:
-            return " or ".join(str(a.get("type") or a.get("const")) for a in prop["anyOf"])
-        return prop.get("type", "")
-
-    def walk(node, path):
-        for name, prop in node.get("properties", {}).items():
-            if "$ref" in prop:
-                walk(schema["$defs"][prop["$ref"].split("/")[-1]], f"{path}{name}.")
-                continue
-            bounds = [f"{op} {prop[k]:g}" for k, op in
-                      (("minimum", ">="), ("exclusiveMinimum", ">"), ("maximum", "<="),
-                       ("exclusiveMaximum", "<")) if k in prop]
-            default = prop.get("default", "required")
-            kind_text = kind(prop) + (f" ({', '.join(bounds)})" if bounds else "")
-            rows.append(
-                f"| `{path}{name}` | {kind_text} | `{default}` | {prop.get('description', '')} |"
-            )
-
-    walk(schema, "")
-    return "\n".join(rows) + "\n"

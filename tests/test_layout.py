@@ -25,7 +25,7 @@ LAYER = {
     "cosim.runtime": 3,
     "cosim.net": 2, "cosim.link": 2, "cosim.plant": 2, "cosim.trace": 2,
     "cosim.scenario": 1, "cosim.policy": 1, "cosim.atomic": 1, "cosim.provenance": 1,
-    "cosim.errors": 1, "cosim": 1,
+    "cosim.errors": 1, "cosim.dotted": 1, "cosim.scenario_docs": 1, "cosim": 1,
 }
 
 

@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from cosim import scenario as S
+from cosim.dotted import apply_overrides
 from cosim.jobs.figures import bootstrap_mean
 from cosim.jobs.report import (
     build_report,
@@ -41,7 +42,7 @@ def test_report_writes_every_figure(tmp_path):
     for method in ("isha1", "mha3"):
         Policy.fresh(method, 3, seed=1).save(pols / f"{method}.pt")
     data = S.parse_yaml((ROOT / "scenarios" / "smoke.yaml").read_text())
-    data = S.apply_overrides(data, {"world.horizon_s": 4.0, "sweep.seed": [0, 1]})
+    data = apply_overrides(data, {"world.horizon_s": 4.0, "sweep.seed": [0, 1]})
     scn = S.from_dict(data)
     out = run_sweep(scn, tmp_path / "sw", jobs=2, options={
         "episodes": 1, "policy_dir": str(pols), "trace": False, "runtime": {}})
@@ -112,7 +113,7 @@ def test_value_of_communication_section_from_a_tiny_real_run(tmp_path):
     for method in ("isha1", "none"):
         Policy.fresh(method, 3, seed=1).save(pols / f"{method}.pt")
     data = S.parse_yaml((ROOT / "scenarios" / "smoke.yaml").read_text())
-    data = S.apply_overrides(data, {"world.horizon_s": 3.0})
+    data = apply_overrides(data, {"world.horizon_s": 3.0})
     data["sweep"] = {"method": ["isha1", "none"], "radio.downlink.power_dbm": [10, 30],
                      "message.ablation": ["perfect", "zero"]}
     out = run_sweep(S.from_dict(data), tmp_path / "sw", jobs=2, options={

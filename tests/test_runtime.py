@@ -16,6 +16,7 @@ import torch
 
 from agents.node import ActorWeights
 from cosim import scenario as S
+from cosim.dotted import apply_overrides
 from cosim.link.channel import FixedRateChannel, LinkState
 from cosim.net import wire
 from cosim.net.session import (
@@ -34,7 +35,7 @@ SMOKE = S.builtin_path("smoke")
 
 def _scn(**overrides) -> S.Scenario:
     base = S.load(SMOKE).model_dump(mode="json", exclude={"sweep"})
-    return S.from_dict(S.apply_overrides(base, overrides))
+    return S.from_dict(apply_overrides(base, overrides))
 
 
 _POLICIES: dict = {}

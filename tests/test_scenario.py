@@ -5,6 +5,8 @@ from pathlib import Path
 import pytest
 
 from cosim import scenario as S
+from cosim.dotted import apply_overrides
+from cosim.scenario_docs import json_schema
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,7 +54,7 @@ def test_bad_input_names_the_key(yaml_text, needle):
 
 
 def test_every_number_is_range_checked():
-    schema = S.json_schema()
+    schema = json_schema()
 
     def numeric_fields(node, path=""):
         for name, prop in node.get("properties", {}).items():
@@ -72,7 +74,7 @@ def test_every_number_is_range_checked():
 
 def test_overrides_and_expansion():
     base = S.parse_yaml((ROOT / "scenarios" / "smoke.yaml").read_text())
-    data = S.apply_overrides(base, ["radio.downlink.power_dbm=33", "method=vanilla", "seed=7"])
+    data = apply_overrides(base, ["radio.downlink.power_dbm=33", "method=vanilla", "seed=7"])
     scn = S.from_dict(data)
     assert scn.radio.downlink.power_dbm == 33 and scn.method == "vanilla" and scn.seed == 7
     assert base["method"] == "isha1"  # the input is not modified
@@ -86,9 +88,9 @@ def test_overrides_and_expansion():
     assert cells[3][1].method == "mha3" and cells[3][1].radio.downlink.power_dbm == 30
     assert cells[3][1].sweep == {}
     with pytest.raises(S.ScenarioError, match="expected KEY=VALUE"):
-        S.apply_overrides(base, ["method"])
+        apply_overrides(base, ["method"])
     with pytest.raises(S.ScenarioError, match="not a section"):
-        S.apply_overrides(base, ["method.x=1"])
+        apply_overrides(base, ["method.x=1"])
 
 
 def test_hash_ignores_sweep_and_tracks_values():

@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 
 from cosim import scenario as S
+from cosim.dotted import apply_overrides
 from cosim.errors import UserError
 from cosim.jobs.sweep import plan, run_sweep
 from cosim.policy import Policy
@@ -25,7 +26,7 @@ def policy_dir(tmp_path_factory):
 
 def smoke(**overrides):
     data = S.parse_yaml((ROOT / "scenarios" / "smoke.yaml").read_text())
-    data = S.apply_overrides(data, {"world.horizon_s": 4.0, **overrides})
+    data = apply_overrides(data, {"world.horizon_s": 4.0, **overrides})
     return S.from_dict(data)
 
 

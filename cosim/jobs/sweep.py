@@ -30,6 +30,7 @@ import pandas as pd
 
 from cosim import scenario as scn_mod
 from cosim.atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
+from cosim.dotted import parse_assignment
 from cosim.errors import UserError
 from cosim.jobs.manifest import sweep_manifest
 
@@ -59,7 +60,7 @@ def parse_only(filters: Iterable[str]) -> dict[str, list[Any]]:
     """`--only KEY=VALUE` (repeatable; several values of one key are alternatives)."""
     out: dict[str, list[Any]] = {}
     for text in filters:
-        key, value = scn_mod.parse_assignment(text, "--only")
+        key, value = parse_assignment(text, "--only")
         out.setdefault(key, []).append(value)
     return out
 

@@ -23,6 +23,7 @@ import simpy
 
 import netmodel as nm
 from cosim.link.channel import LinkState
+from cosim.trace.schemas import LINK_FIELDS
 
 __all__ = ["Transfer", "PhaseResult", "make_transfers", "HeldCopies", "LinkEmulator"]
 
@@ -55,28 +56,8 @@ class Transfer:
     switch_s: float | None = None  # dl: when the UAV's new action takes effect, after t_k
 
     def record(self) -> dict:
-        """The /link trace record (JSON-ready)."""
-        return {
-            "round": self.round,
-            "direction": self.direction,
-            "uav": self.uav,
-            "t_send_s": self.t_send_s,
-            "t_deliver_s": self.t_deliver_s,
-            "airtime_s": self.airtime_s,
-            "payload_bits": self.payload_bits,
-            "header_bits": self.header_bits,
-            "timed_bits": self.timed_bits,
-            "rate_bps": self.rate_bps,
-            "pathloss_db": _finite_or_none(self.pathloss_db),
-            "snr_db": _finite_or_none(self.snr_db),
-            "los": bool(self.los),
-            "tx_power_dbm": self.tx_power_dbm,
-            "max_delay_s": self.max_delay_s,
-            "delivered": self.delivered,
-            "age_s": self.age_s,
-            "wall_transport_s": self.wall_transport_s,
-            "switch_s": self.switch_s,
-        }
+        """The /link trace record (JSON-ready), its fields as cosim.trace.schemas defines them."""
+        return {name: _RECORD_AS.get(name, _same)(getattr(self, name)) for name in LINK_FIELDS}
 
     @property
     def energy_j(self) -> float:
@@ -86,6 +67,14 @@ class Transfer:
 
 def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
+
+
+def _same(x):
+    return x
+
+
+# the /link fields a Transfer holds in another form than the trace record
+_RECORD_AS = {"pathloss_db": _finite_or_none, "snr_db": _finite_or_none, "los": bool}
 
 
 @dataclass

@@ -1,0 +1,53 @@
+"""Dotted scenario keys: `KEY=VALUE` assignments (`--set`, `--only`, sweep cells) applied to the
+nested dict of a scenario file before it is validated."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import yaml
+
+from cosim.errors import ScenarioError
+
+
+def set_dotted(data: dict, key: str, value: Any) -> None:
+    """Set `a.b.c` in a nested dict, creating sections as needed."""
+    parts = key.split(".")
+    if parts[0] == "sweep" and len(parts) > 1:  # sweep entries are keyed by dotted keys
+        parts = ["sweep", ".".join(parts[1:])]
+    node = data
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ScenarioError(key, f"{part!r} is not a section (it holds {child!r})")
+        node = child
+    node[parts[-1]] = value
+
+
+def parse_assignment(text: str, option: str = "--set") -> tuple[str, Any]:
+    """`KEY=VALUE` with VALUE parsed as YAML (so numbers, lists and booleans work); errors
+    name `option`, the command-line option it came from."""
+    if "=" not in text:
+        raise ScenarioError(option, "expected KEY=VALUE", text)
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ScenarioError(option, "empty key", text)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key, value
+
+
+def apply_overrides(data: dict, assignments: list[str] | dict[str, Any]) -> dict:
+    """A copy of `data` with the assignments applied (dotted keys)."""
+    out = copy.deepcopy(data)
+    if isinstance(assignments, dict):
+        items = assignments.items()
+    else:
+        items = map(parse_assignment, assignments)
+    for key, value in items:
+        set_dotted(out, key, value)
+    return out
