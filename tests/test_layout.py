@@ -136,3 +136,16 @@ def test_modules_stay_small():
     big = {name: n for name, path in _sources().items()
            if (n := len(path.read_text().splitlines())) > MAX_LINES}
     assert not big, f"modules over {MAX_LINES} lines: {big}"
+
+
+def test_runtime_and_plant_functions_fit_a_screen():
+    """The round and the plant read as named steps: no function there over ~60 lines."""
+    long = []
+    for pkg in ("cosim/runtime", "cosim/plant"):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = node.end_lineno - node.lineno + 1
+                    if n > 60:
+                        long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n})")
+    assert not long, "functions over 60 lines: " + ", ".join(long)
