@@ -223,7 +223,7 @@ def _value_md(value: dict | None, notes: list[str], cosim: pd.DataFrame | None) 
     if value is not None and value["methods"]:
         md += ["", "Each policy (the run's own files, else the shipped ones) flies the same "
                f"{value['episodes']} held-out starts "
-               "(`cosim.jobs.evaluate`, perfect channel, fixed control interval) with its messages "
+               "(as `cosim evaluate`: perfect channel, fixed control interval) with its messages "
                "(perfect), m = 0 (zero), the episode's first message held (frozen) and another "
                "UAV's message of the same round (shuffled); `none` has no helper and no radio. "
                "Intervals: 95 % bootstrap over episodes; Δ: paired over the same starts. "
