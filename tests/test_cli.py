@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -14,6 +16,7 @@ def cosim(*args, cwd=ROOT):
     )
 
 
+@pytest.mark.processes
 def test_help_lists_the_commands():
     out = cosim("--help")
     assert out.returncode == 0
@@ -21,12 +24,15 @@ def test_help_lists_the_commands():
         assert command in out.stdout
 
 
+@pytest.mark.processes
 def test_validate_paper(tmp_path):
     out = cosim("validate", "scenarios/paper.yaml")
     assert out.returncode == 0, out.stderr
     assert "84 cell(s)" in out.stdout
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_validate_errors_exit_2_without_traceback(tmp_path):
     cases = {
         "typo.yaml": ("world:\n  num_uavz: 3\n", "world.num_uavz"),
@@ -45,6 +51,7 @@ def test_validate_errors_exit_2_without_traceback(tmp_path):
     assert out.returncode == 2 and "radio.bandwidth_hz" in out.stderr
 
 
+@pytest.mark.processes
 def test_schema_is_json_and_refuses_unknown_keys():
     out = cosim("schema")
     assert out.returncode == 0
@@ -61,6 +68,7 @@ def test_readme_documents_every_scenario_key():
 
 
 # ------------------------------------------------------------------ user errors versus bugs
+@pytest.mark.processes
 def test_bad_set_value_exits_2_naming_the_key_without_traceback():
     out = cosim("validate", "scenarios/smoke.yaml", "--set", "world.num_uavs=many")
     assert out.returncode == 2, out.stderr
@@ -69,6 +77,8 @@ def test_bad_set_value_exits_2_naming_the_key_without_traceback():
     assert "Traceback" not in out.stderr
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_an_internal_value_error_is_a_bug_with_its_traceback(monkeypatch, capsys):
     import pytest
 
@@ -137,6 +147,7 @@ def test_run_refuses_conflicting_options_before_any_work(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.processes
 def test_run_help_groups_its_options():
     out = cosim("run", "--help")
     assert out.returncode == 0

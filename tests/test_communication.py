@@ -260,6 +260,7 @@ def _small_crossing(*extra: str) -> scn_mod.Scenario:
     return scn_mod.load(CROSSING, ["world.num_uavs=4", "world.horizon_s=6", *extra])
 
 
+@pytest.mark.slow
 def test_ablations_move_the_actions_of_a_policy_that_reads_its_message():
     scn = _small_crossing()
     pol = Policy.fresh("mha3", 4, seed=3, obs_dim=6, share_parameters=True)
@@ -293,6 +294,8 @@ def test_intervals_respect_the_unit_interval_and_pairing_with_itself_is_zero():
     assert d["collision_risk"] == 0.0 and d["collision_risk_ci95"] == [0.0, 0.0]
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_cli_evaluate_messages_compare_json(tmp_path):
     pol = Policy.fresh("isha1", 4, seed=2, obs_dim=6, share_parameters=True)
     pol.save(tmp_path / "p.pt")
@@ -311,6 +314,8 @@ def test_cli_evaluate_messages_compare_json(tmp_path):
     assert "collision_risk_ci95" in res["paired"]
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_time_budget_stops_cleanly_with_a_policy(tmp_path):
     scn = _small_crossing("training.n_envs=2", "training.warmup_steps=50",
                           "training.batch_size=16", "training.validation_episodes=0",

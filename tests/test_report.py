@@ -36,11 +36,10 @@ def test_seed_bands_by_hand():
     assert b["hi"] - b["mean"] == pytest.approx(4.303 * 2 / 3**0.5, rel=1e-4)
 
 
-def test_report_writes_every_figure(tmp_path):
-    pols = tmp_path / "pols"
-    pols.mkdir()
-    for method in ("isha1", "mha3"):
-        Policy.fresh(method, 3, seed=1).save(pols / f"{method}.pt")
+@pytest.mark.processes
+@pytest.mark.slow
+def test_report_writes_every_figure(tmp_path, smoke_policies):
+    pols = smoke_policies
     data = S.parse_yaml((ROOT / "scenarios" / "smoke.yaml").read_text())
     data = apply_overrides(data, {"world.horizon_s": 4.0, "sweep.seed": [0, 1]})
     scn = S.from_dict(data)
@@ -107,11 +106,10 @@ def test_crossing_start_is_not_forced_into_a_cluster():
 
 
 # ---------------------------------------------------------------------------- value of comm.
-def test_value_of_communication_section_from_a_tiny_real_run(tmp_path):
-    pols = tmp_path / "pols"
-    pols.mkdir()
-    for method in ("isha1", "none"):
-        Policy.fresh(method, 3, seed=1).save(pols / f"{method}.pt")
+@pytest.mark.processes
+@pytest.mark.slow
+def test_value_of_communication_section_from_a_tiny_real_run(tmp_path, smoke_policies):
+    pols = smoke_policies
     data = S.parse_yaml((ROOT / "scenarios" / "smoke.yaml").read_text())
     data = apply_overrides(data, {"world.horizon_s": 3.0})
     data["sweep"] = {"method": ["isha1", "none"], "radio.downlink.power_dbm": [10, 30],

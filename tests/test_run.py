@@ -19,11 +19,9 @@ METRICS = ["travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "colli
            "stale_dl_fraction", "energy_ul_j", "energy_dl_j", "seed"]
 
 
-@pytest.fixture(scope="module")
-def policy_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("policy") / "isha1.pt"
-    Policy.fresh("isha1", 3, seed=3).save(path)
-    return str(path)
+@pytest.fixture
+def policy_file(smoke_policies):
+    return str(smoke_policies / "isha1.pt")
 
 
 def _run(tmp_path, name, policy, *extra):
@@ -34,6 +32,8 @@ def _run(tmp_path, name, policy, *extra):
     return out
 
 
+@pytest.mark.processes
+@pytest.mark.zenoh
 def test_cosim_run_writes_every_output(tmp_path, policy_file):
     out = _run(tmp_path, "run", policy_file)
     for name in ("episodes.csv", "messages.parquet", "energy.csv", "manifest.json", "report.md",
@@ -61,6 +61,9 @@ def test_cosim_run_writes_every_output(tmp_path, policy_file):
         "false"
 
 
+@pytest.mark.processes
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_int8_messages_shrink_the_payload(tmp_path, policy_file):
     f32 = pd.read_parquet(_run(tmp_path, "f32", policy_file, "--no-trace") / "messages.parquet")
     i8 = pd.read_parquet(_run(tmp_path, "i8", policy_file, "--no-trace", "--set",
@@ -72,6 +75,9 @@ def test_int8_messages_shrink_the_payload(tmp_path, policy_file):
     assert (i8["header_bits"] == 312).all()  # the int8 scale lives in the header
 
 
+@pytest.mark.processes
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_transport_does_not_change_the_physics(tmp_path, policy_file):
     rows = {}
     for mode, extra in (("direct", ["--transport", "direct"]), ("zenoh", []),
@@ -101,6 +107,7 @@ def test_user_errors_exit_2(tmp_path, policy_file, capsys):
     assert "none.pt" in capsys.readouterr().err
 
 
+@pytest.mark.processes
 def test_ctrl_c_keeps_completed_episodes_and_finishes_the_trace(tmp_path, policy_file):
     from cosim.jobs.run import run_scenario
     from cosim.runtime.runtime import RuntimeOptions
@@ -123,6 +130,7 @@ def test_ctrl_c_keeps_completed_episodes_and_finishes_the_trace(tmp_path, policy
     assert len(read_trace(tmp_path / "traces" / "episode_001.mcap", "/round")["/round"]) == 6
 
 
+@pytest.mark.processes
 def test_none_method_runs_from_a_policy_file(tmp_path):
     # no shipped `none` policy for smoke: a fresh one saved to a file flies; no radio at all
     path = tmp_path / "none.pt"
@@ -136,6 +144,8 @@ def test_none_method_runs_from_a_policy_file(tmp_path):
     assert {m["interval_s"] for _, m in rounds} == {0.1}
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_message_ablation_from_set_and_in_a_sweep(tmp_path, policy_file):
     zero = pd.read_csv(_run(tmp_path, "zero", policy_file, "--no-trace", "--transport",
                             "direct", "--set", "message.ablation=zero") / "episodes.csv")

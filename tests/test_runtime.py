@@ -69,6 +69,7 @@ def test_agent_actor_slice_equals_the_stacked_network():
 # ---------------------------------------------------------------------------- hand arithmetic
 
 
+@pytest.mark.zenoh
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_fixed_rate_intervals_ages_and_stale_flags(transport):
     # ISHA_1, float32, payload+header timed, 10 kbit/s everywhere, caps 0.5 s, T_min 0.1 s.
@@ -105,6 +106,7 @@ def test_fixed_rate_intervals_ages_and_stale_flags(transport):
     assert res.mean_interval_s == pytest.approx(0.3312)
 
 
+@pytest.mark.zenoh
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_aborted_downlinks_leave_the_zero_message_flagged(transport):
     # Vanilla at N = 3: m^n has shape (2, 63) -> 41 B header + 504 B = 545 B = 4360 bit,
@@ -182,6 +184,7 @@ def test_stale_uplinks_age_from_the_copy_the_helper_holds():
 # ---------------------------------------------------------------------------- real bytes
 
 
+@pytest.mark.zenoh
 def test_zenoh_round_trip_carries_the_exact_bytes():
     scn = _scn(method="isha1")
     pol = _policy("isha1")
@@ -256,6 +259,7 @@ def _garbage(kind, sender, receiver, shape):
     ]
 
 
+@pytest.mark.zenoh
 def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
     scn = _scn(method="isha1")
     pol = _policy("isha1")
@@ -309,6 +313,9 @@ def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
     assert len(read_trace(tmp_path / "t.mcap", "/drops")["/drops"]) == total
 
 
+@pytest.mark.processes
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_killed_agent_process_is_survived_and_its_traffic_counted_lost():
     scn = _scn(method="isha1")
     opts = RuntimeOptions(processes=True, node_timeout_s=5.0)
@@ -354,6 +361,7 @@ def test_killed_agent_process_is_survived_and_its_traffic_counted_lost():
 # ---------------------------------------------------------------------------- the trace
 
 
+@pytest.mark.zenoh
 def test_mcap_reads_back_and_every_link_record_obeys_the_timing_rule(tmp_path):
     # low powers: far UAVs miss the caps; real UMi-AV channel
     scn = _scn(method="isha1", **{"radio.uplink.max_delay_s": 0.05,
@@ -477,6 +485,7 @@ def _homing_policy(method: str, n: int, gain: float = 3.0, damp: float = 1.5) ->
     return pol
 
 
+@pytest.mark.zenoh
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_landed_uavs_are_silent_and_hold_no_round(transport, tmp_path):
     # UAVs fly home (PD policy); within 20 m of the destination the link is 1 kbit/s both
@@ -543,6 +552,7 @@ def test_helper_leaves_landed_uavs_out_of_every_message():
     assert not np.allclose(dl[0].array, everyone[0].numpy(), atol=1e-4)
 
 
+@pytest.mark.zenoh
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_none_method_has_no_radio_and_the_minimum_interval(transport, tmp_path):
     scn = _scn(method="none")
@@ -575,6 +585,7 @@ def _actions_and_inputs(scn, pol, rounds, transport="direct"):
     return out
 
 
+@pytest.mark.zenoh
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_zero_ablation_acts_as_an_agent_whose_message_is_zero(transport):
     pol = _policy("isha1")

@@ -44,6 +44,8 @@ def smoke_run(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_smoke_run_learns_and_writes_everything(smoke_run):
     out, summary = smoke_run
     assert summary["episodes"] == 16 and summary["updates"] > 150
@@ -86,12 +88,16 @@ def test_policy_file_acts_like_the_trained_networks(smoke_run, tmp_path):
     assert torch.equal(acts[0], acts[1]) and torch.equal(acts[1], acts[2])
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_same_seed_same_episodes(smoke_run, tmp_path):
     out, _ = smoke_run
     train(_scn(), "isha1", tmp_path, episodes=8, seed=0, threads=1, progress=False)
     pd.testing.assert_frame_equal(_rows(tmp_path), _rows(out).iloc[:8])
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_resume_after_interruption_is_exact(smoke_run, tmp_path):
     out, _ = smoke_run
     scn = _scn()
@@ -132,6 +138,8 @@ def test_existing_checkpoint_needs_resume_and_must_match(smoke_run, tmp_path):
         train(_scn(), "isha1", tmp_path, episodes=20, resume=True, threads=1, progress=False)
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_resume_can_train_longer_with_other_bookkeeping(smoke_run, tmp_path):
     import shutil
 
@@ -158,6 +166,8 @@ def cosim(*args):
                           text=True, cwd=ROOT)
 
 
+@pytest.mark.processes
+@pytest.mark.slow
 def test_cli_evaluate_json_and_user_errors(smoke_run, tmp_path, capsys):
     out, _ = smoke_run
     sets = [x for s in FAST for x in ("--set", s)]

@@ -122,6 +122,7 @@ def test_config_is_explicit_and_loopback_only():
         session_config("mesh")
 
 
+@pytest.mark.zenoh
 def test_hub_resolves_its_ephemeral_port_and_fixed_ports_work():
     with open_hub() as hub:
         assert hub.endpoint.startswith("tcp/127.0.0.1:")
@@ -131,6 +132,7 @@ def test_hub_resolves_its_ephemeral_port_and_fixed_ports_work():
         assert hub.endpoint == ep
 
 
+@pytest.mark.zenoh
 def test_client_without_hub_fails_fast():
     ep = free_tcp_endpoint()
     t0 = time.perf_counter()
@@ -142,6 +144,7 @@ def test_client_without_hub_fails_fast():
 # --------------------------------------------------------------------------- data path
 
 
+@pytest.mark.zenoh
 def test_relay_round_trip_carries_exact_bytes(net, keys):
     hub, client, closing = net
     agents = [client() for _ in range(2)]
@@ -181,6 +184,7 @@ def test_relay_round_trip_carries_exact_bytes(net, keys):
         assert agent_in[i].get(0) is None  # nothing else, in particular not the other's DL
 
 
+@pytest.mark.zenoh
 def test_garbage_on_every_key_is_delivered_and_rejected(net, keys):
     hub, client, closing = net
     node = client()
@@ -256,6 +260,7 @@ def test_garbage_on_every_key_is_delivered_and_rejected(net, keys):
     assert item is not None and item.payload == good
 
 
+@pytest.mark.zenoh
 def test_mailbox_deadlines_do_not_hang(net, keys):
     hub, client, closing = net
     box = closing(Mailbox(hub.session, keys.ul_tx("*")))
@@ -288,6 +293,7 @@ def test_mailbox_deadlines_do_not_hang(net, keys):
     assert all(g.t_wall <= time.perf_counter() for g in got.values())
 
 
+@pytest.mark.zenoh
 def test_closed_mailbox_receives_nothing(net, keys):
     hub, client, closing = net
     node = client()
@@ -304,6 +310,7 @@ def test_closed_mailbox_receives_nothing(net, keys):
 # --------------------------------------------------------------------------- liveliness
 
 
+@pytest.mark.zenoh
 def test_liveliness_closed_session_disappears(net, keys):
     hub, client, closing = net
     watcher = closing(Liveliness(hub.session, keys))
@@ -359,6 +366,8 @@ _CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.processes
+@pytest.mark.zenoh
 def test_peer_in_another_process(net, keys):
     hub, client, closing = net
     watcher = closing(Liveliness(hub.session, keys))
@@ -392,6 +401,7 @@ def test_peer_in_another_process(net, keys):
         proc.stdin.close()
 
 
+@pytest.mark.zenoh
 def test_measure_roundtrip_small():
     r = measure_roundtrip(n=30, warmup=5)
     assert len(r["one_way"]) == len(r["round_trip"]) == 30

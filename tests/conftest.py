@@ -1,0 +1,41 @@
+"""Fixtures shared by the test modules.
+
+Markers (registered in pyproject.toml): ``zenoh`` (real sessions on loopback), ``processes``
+(OS processes: nodes, sweep workers, the console script) and ``slow`` (more than a few
+seconds); ``python -m pytest -m "not slow"`` is the quick loop.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cosim import scenario as S
+from cosim.dotted import apply_overrides
+from cosim.policy import Policy
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "scenarios" / "smoke.yaml"
+SMOKE_METHODS = ("isha1", "mha3", "none")
+
+
+@pytest.fixture(scope="session")
+def smoke_policies(tmp_path_factory) -> Path:
+    """A folder of untrained (seeded) ``<method>.pt`` policies for the smoke scenario's 3 UAVs:
+    real networks with real weights, so the runtime, sweeps and reports run end to end fast."""
+    folder = tmp_path_factory.mktemp("smoke_policies")
+    for method in SMOKE_METHODS:
+        Policy.fresh(method, 3, seed=1).save(folder / f"{method}.pt")
+    return folder
+
+
+@pytest.fixture
+def smoke_scenario():
+    """``make(**overrides)``: the smoke scenario with a 4 s horizon and dotted-key overrides."""
+
+    def make(**overrides) -> S.Scenario:
+        data = S.parse_yaml(SMOKE.read_text())
+        return S.from_dict(apply_overrides(data, {"world.horizon_s": 4.0, **overrides}))
+
+    return make
