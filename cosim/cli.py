@@ -215,10 +215,13 @@ def _refuse_conflicts(args) -> None:
         raise UserError("--policy", "cannot be combined with --policy-dir (one file for every "
                                     "cell, or one <method>.pt per method)", args.policy)
     if args.transport == "direct":
-        for dest in ("processes", "listen"):
+        for dest in ("processes", "listen", "listen_insecure"):
             if getattr(args, dest):
                 raise UserError(_flag(dest), "needs --transport zenoh: --transport direct "
                                              "calls the nodes without zenoh")
+    if args.listen and args.listen_insecure:
+        raise UserError("--listen", "cannot be combined with --listen-insecure (one hub: either "
+                                    "every session shows the run's credentials or none does)")
     if args.address and args.backend != "ray":
         raise UserError("--address", "applies to --backend ray only", args.address)
     if args.no_sweep:
@@ -247,7 +250,8 @@ def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
     from cosim.jobs.run import RuntimeOptions, run_scenario
 
     options = RuntimeOptions(transport=args.transport, processes=args.processes,
-                             listen=tuple(args.listen or ()))
+                             listen=tuple(args.listen or args.listen_insecure or ()),
+                             listen_insecure=bool(args.listen_insecure))
     results = run_scenario(scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
                            options=options, trace=not args.no_trace, source=source,
                            progress=not args.quiet)
@@ -263,7 +267,7 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
     from cosim.jobs.sweep import plan, run_sweep
     from cosim.provenance import command_line
 
-    if args.processes or args.listen:
+    if args.processes or args.listen or args.listen_insecure:
         raise UserError("--processes / --listen", "run one cell at a time (add --no-sweep or "
                         "--only) to attach node processes or observers")
     if args.policy and len({c.scenario.method for c in plan(scn, args.only)}) > 1:
@@ -340,7 +344,12 @@ def _add_run_parser(sub) -> None:
                    help="agent and helper nodes as separate OS processes")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447) so an outside zenoh "
-                        "client can observe the run; loopback only unless given")
+                        "client can observe the run; it must show the user and password the "
+                        "run writes to DIR/access.json (owner-readable); loopback only unless "
+                        "given")
+    g.add_argument("--listen-insecure", action="append", default=[], metavar="ENDPOINT",
+                   help="like --listen, but any session may join without credentials (trusted "
+                        "networks only)")
     g = p.add_argument_group("outputs")
     g.add_argument("--out", default=None, metavar="DIR",
                    help="output directory (default: results/<scenario>-<date>-<time>)")

@@ -162,3 +162,42 @@ def test_message_ablation_from_set_and_in_a_sweep(tmp_path, policy_file):
     row = res[res["message.ablation"] == "zero"].iloc[0]
     for col in ("travel_time_mean_s", "collision_risk", "rounds", "mean_interval_s"):
         assert row[col] == zero.loc[0, col]  # the same run as the single one
+
+
+@pytest.mark.zenoh
+@pytest.mark.parametrize("flag", ["--listen", "--listen-insecure"])
+def test_listen_writes_the_access_file_an_observer_needs(tmp_path, policy_file, flag):
+    """--listen: the hub takes only sessions with the run's credentials, which the run writes
+    to DIR/access.json for the owner alone; --listen-insecure: an open hub, said so there."""
+    import stat
+
+    import zenoh
+
+    from cosim.jobs.run import run_scenario
+    from cosim.net.auth import read_access
+    from cosim.net.session import free_tcp_endpoint, open_client
+    from cosim.runtime import RuntimeOptions
+
+    listen = free_tcp_endpoint()
+    seen: dict = {}
+
+    def on_round(info):  # while the run is live: join it as an outside observer would
+        if info.round != 1:
+            return
+        endpoints, run_id, creds = read_access(tmp_path / "run" / "access.json")
+        seen.update(endpoints=endpoints, run_id=run_id, creds=creds)
+        auth = {} if creds is None else {"auth": creds.client_config()}
+        open_client(listen, **auth).close()
+        if creds is not None:
+            with pytest.raises(zenoh.ZError):
+                open_client(listen)
+
+    scn = S.load(SMOKE)
+    run_scenario(scn, tmp_path / "run", episodes=1, policy_path=policy_file, progress=False,
+                 trace=False, options=RuntimeOptions(listen=(listen,),
+                                                     listen_insecure=flag != "--listen"),
+                 on_round=on_round)
+    mode = stat.S_IMODE((tmp_path / "run" / "access.json").stat().st_mode)
+    assert mode == 0o600
+    assert listen in seen["endpoints"] and seen["run_id"].startswith("r")
+    assert (seen["creds"] is not None) == (flag == "--listen")

@@ -13,6 +13,7 @@ import zlib
 import numpy as np
 import pytest
 import torch
+import zenoh
 
 from agents.node import ActorWeights
 from cosim import scenario as S
@@ -200,7 +201,12 @@ def test_zenoh_round_trip_carries_the_exact_bytes():
                                                 receive(ch, key, data))
         # an outside observer on the hub sees both crossings of every uplink
         assert rt.endpoint != listen
-        obs = open_client(listen)
+        # the hub is authenticated: no session joins without the run's credentials
+        with pytest.raises(zenoh.ZError):
+            open_client(listen)
+        with pytest.raises(zenoh.ZError):
+            open_client(listen, auth={"user": rt.credentials.user, "password": "wrong"})
+        obs = open_client(listen, auth=rt.credentials.client_config())
         got: list = []
         sub = obs.declare_subscriber(f"{rt.keys.root}/**",
                                      lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
@@ -281,7 +287,7 @@ def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
         plan[keys.att_tx] = _garbage(K.ATTENTION, H, E, (3, 1, 3))
         plan[f"{keys.root}/junk/tx/x"] = [b"whatever"]
         total = sum(len(v) for v in plan.values())
-        attacker = open_client(rt.endpoint)
+        attacker = open_client(rt.endpoint, auth=rt.credentials.client_config())
         pubs = {k: declare_publisher(attacker, k) for k in plan}
         for p in pubs.values():
             assert wait_matching(p, 3.0)

@@ -35,6 +35,7 @@ from cosim.atomic import (
 from cosim.errors import UserError
 from cosim.jobs.manifest import run_manifest
 from cosim.jobs.progress import RunProgress
+from cosim.net.auth import write_access
 from cosim.policy import Policy, load_shipped, shipped_path
 from cosim.runtime import EpisodeResult, Runtime, RuntimeOptions
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
@@ -191,6 +192,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     bar = RunProgress(episodes, scn.world.horizon_s, enabled=progress)
     try:
         with bar, Runtime(scn, policy, policy_path=ppath, options=options) as rt:
+            if options.listen:  # what an outside observer needs to join
+                write_access(out / "access.json", rt.locators, rt.run_id, rt.credentials)
             for e in range(episodes):
                 path = out / "traces" / f"episode_{e:03d}.mcap" if trace else None
                 res = rt.run_episode(e, trace_path=path, on_round=_chain(bar.on_round, on_round),

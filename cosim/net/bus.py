@@ -22,6 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from cosim.net import wire
+from cosim.net.auth import Credentials, HubAuth
 from cosim.net.host import NodeHost, NodePlan, host_node
 from cosim.net.keys import Keys
 from cosim.net.processes import NodeProcesses
@@ -45,6 +46,7 @@ class Bus(Protocol):
 
     endpoint: str | None  # the hub's loopback endpoint, for nodes and observers (or None)
     locators: list[str]  # every endpoint the hub listens on
+    credentials: Credentials | None  # what a session needs to join the hub (None: open)
 
     def start_nodes(self, plan: NodePlan) -> None:
         """Start every node of ``plan``; returns once each can be sent to."""
@@ -77,6 +79,7 @@ class DirectBus:
     nodes send lands in the orchestrator's inbox."""
 
     endpoint = None
+    credentials = None
 
     def __init__(self, keys: Keys):
         self.keys = keys
@@ -144,12 +147,21 @@ class ZenohBus:
     def __init__(self, keys: Keys, listen: tuple[str, ...] = (), *, processes: bool = False,
                  agents_per_process: int = 1, node_threads: str = "per-node",
                  lease_ms: int = 1000, startup_timeout_s: float = 60.0,
-                 log_dir: str | os.PathLike | None = None):
+                 log_dir: str | os.PathLike | None = None, authenticate: bool = True):
         self.keys = keys
+        # who may join: the run's own nodes and whoever has DIR/access.json (cosim.net.auth)
+        self.auth = HubAuth() if authenticate else None
+        self.credentials = self.auth.credentials if self.auth is not None else None
         self._how = dict(processes=processes, agents_per_process=agents_per_process,
                          shared=node_threads == "shared", lease_ms=lease_ms, log_dir=log_dir)
         self.startup_timeout_s = startup_timeout_s
-        self.hub = open_hub([DEFAULT_LISTEN, *listen], allow_remote=bool(listen))
+        try:
+            self.hub = open_hub([DEFAULT_LISTEN, *listen], allow_remote=bool(listen),
+                                auth=self.auth.hub_config() if self.auth else None)
+        except BaseException:
+            if self.auth is not None:
+                self.auth.close()
+            raise
         self.q: queue.SimpleQueue = queue.SimpleQueue()
         self.pubs: dict = {}
         self.threads: NodeThreads | None = None
@@ -161,6 +173,8 @@ class ZenohBus:
             self.live.declare("emulator")
         except BaseException:
             self.hub.close()
+            if self.auth is not None:
+                self.auth.close()
             raise
         self.locators = list(self.hub.locators)
         # nodes connect to the default loopback listener, not to the extra (observer) ones
@@ -179,10 +193,10 @@ class ZenohBus:
             self.processes = NodeProcesses(
                 plan, self.keys.run_id, self.endpoint,
                 agents_per_process=how["agents_per_process"], lease_ms=how["lease_ms"],
-                log_dir=how["log_dir"])
+                log_dir=how["log_dir"], credentials=self.credentials)
         else:
             self.threads = NodeThreads(plan, self.keys, self.endpoint, shared=how["shared"],
-                                       lease_ms=how["lease_ms"])
+                                       lease_ms=how["lease_ms"], credentials=self.credentials)
             self.threads.start(self.startup_timeout_s)
         self._wait_for(set(plan.names))
         for key in out_keys:
@@ -260,7 +274,10 @@ class ZenohBus:
         if self.processes is not None:
             self.processes.close()
             self.processes = None
-        for closer in (self.live.close, self.sub.undeclare, self.hub.close):
+        closers = [self.live.close, self.sub.undeclare, self.hub.close]
+        if self.auth is not None:
+            closers.append(self.auth.close)
+        for closer in closers:
             try:
                 closer()
             except Exception:  # noqa: BLE001

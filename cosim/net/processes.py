@@ -15,6 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from cosim.net.auth import ENV_PASSWORD, ENV_USER, Credentials
 from cosim.net.host import NodePlan
 
 __all__ = ["NodeProcesses"]
@@ -24,8 +25,10 @@ class NodeProcesses:
     """Spawned node processes; :meth:`close` waits for them (and kills the ones that hang)."""
 
     def __init__(self, plan: NodePlan, run_id: str, connect: str, *, agents_per_process: int = 1,
-                 lease_ms: int = 1000, log_dir: str | os.PathLike | None = None):
+                 lease_ms: int = 1000, log_dir: str | os.PathLike | None = None,
+                 credentials: Credentials | None = None):
         self.plan = plan
+        self.credentials = credentials  # handed over in the environment, never in argv
         self.processes: dict[str, subprocess.Popen] = {}
         self._tmpdirs: list[tempfile.TemporaryDirectory] = []
         self.log_dir = self._log_dir(log_dir)
@@ -71,6 +74,10 @@ class NodeProcesses:
         env.setdefault("PYTHONUNBUFFERED", "1")
         repo = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = repo + os.pathsep + env.get("PYTHONPATH", "")
+        for key in (ENV_USER, ENV_PASSWORD):
+            env.pop(key, None)
+        if self.credentials is not None:
+            env.update(self.credentials.to_env())
         log = open(self.log_dir / f"{label}.log", "wb")
         try:
             self.processes[label] = subprocess.Popen(

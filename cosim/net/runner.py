@@ -25,6 +25,7 @@ import threading
 
 import zenoh
 
+from cosim.net.auth import Credentials
 from cosim.net.host import NodeHost, NodePlan, host_node
 from cosim.net.keys import Keys
 from cosim.net.session import (
@@ -47,8 +48,10 @@ class NodeRunner:
     stop. Build it with :meth:`hosting` (the host publishes through :meth:`publish`)."""
 
     def __init__(self, connect, keys: Keys, *, lease_ms: int | None = 1000,
-                 watch_hub: bool = False, inbox: queue.SimpleQueue | None = None):
+                 watch_hub: bool = False, inbox: queue.SimpleQueue | None = None,
+                 credentials: Credentials | None = None):
         self.connect = connect
+        self.credentials = credentials
         self.keys = keys
         self.lease_ms = lease_ms
         self.watch_hub = watch_hub
@@ -81,6 +84,8 @@ class NodeRunner:
         """Open the session, declare publishers (matched), subscribers, then the token."""
         wiring = self.host.wiring
         kwargs = {} if self.lease_ms is None else {"lease_ms": self.lease_ms}
+        if self.credentials is not None:
+            kwargs["auth"] = self.credentials.client_config()
         self.session = open_client(self.connect, **kwargs)
         for ck, key in wiring.pubs.items():
             self._pubs[ck] = declare_publisher(self.session, key)
@@ -170,10 +175,11 @@ class NodeThreads:
     a thread per node, or (``shared``) one thread serving all of them."""
 
     def __init__(self, plan: NodePlan, keys: Keys, connect, *, shared: bool = False,
-                 lease_ms: int = 1000):
+                 lease_ms: int = 1000, credentials: Credentials | None = None):
         self._inbox = queue.SimpleQueue() if shared else None
         self.runners = [NodeRunner.hosting(plan, keys, name, connect, lease_ms=lease_ms,
-                                           inbox=self._inbox) for name in plan.names]
+                                           inbox=self._inbox, credentials=credentials)
+                        for name in plan.names]
         self._stop = threading.Event()
         self.threads: list[threading.Thread] = []
 

@@ -106,6 +106,7 @@ def session_config(
     shared_memory: bool = False,
     adminspace: bool | None = None,
     allow_remote: bool = False,
+    auth: dict | None = None,
 ) -> zenoh.Config:
     """A zenoh config with nothing implicit: no multicast scouting, no gossip, explicit endpoints.
 
@@ -118,7 +119,8 @@ def session_config(
     ``timestamping``: stamp every sample with the session's HLC (``sample.timestamp``).
     ``shared_memory``: zenoh's SHM transport optimisation (off: every byte goes over TCP).
     ``adminspace``: read-only admin space, needed by :func:`session_locators`; default on for
-    sessions that listen. ``allow_remote``: accept non-loopback endpoints.
+    sessions that listen. ``allow_remote``: accept non-loopback endpoints. ``auth``:
+    ``transport/auth/usrpwd`` (see cosim.net.auth).
     """
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"mode must be peer, client or router, got {mode!r}")
@@ -152,6 +154,8 @@ def session_config(
     put("transport/shared_memory/enabled", bool(shared_memory))
     put("adminspace/enabled", bool(adminspace))
     put("adminspace/permissions", {"read": True, "write": False})
+    if auth is not None:
+        put("transport/auth/usrpwd", auth)
     if lease_ms is not None:
         lease_ms = int(lease_ms)
         if lease_ms < 100:

@@ -26,6 +26,7 @@ class RuntimeOptions:
     agents_per_process: int = 1  # --processes: agent nodes hosted per process
     node_threads: str = "per-node"  # in-process: a thread per node, or one "shared" thread
     listen: tuple[str, ...] = ()  # extra hub endpoints for outside observers
+    listen_insecure: bool = False  # the hub takes sessions without credentials (trusted nets)
     trace_attention: bool = True  # helper publishes attention scores (when a trace is written)
     node_timeout_s: float = 2.0  # wall deadline of one wait on a node
     unresponsive_timeout_s: float = 0.05  # deadline once a live node missed 3 waits in a row

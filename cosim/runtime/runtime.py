@@ -65,6 +65,7 @@ import torch
 from cosim.link.channel import RadioChannel
 from cosim.link.emulator import LinkEmulator
 from cosim.net import wire
+from cosim.net.auth import Credentials
 from cosim.net.bus import Bus, DirectBus, ZenohBus
 from cosim.net.host import NodePlan
 from cosim.net.keys import Keys
@@ -134,6 +135,11 @@ class Runtime:
     def locators(self) -> list[str]:
         return [] if self.bus is None else list(self.bus.locators)
 
+    @property
+    def credentials(self) -> Credentials | None:
+        """What an outside session needs to join the hub (None: no hub, or --listen-insecure)."""
+        return None if self.bus is None else self.bus.credentials
+
     def __enter__(self) -> Runtime:
         self.start()
         return self
@@ -165,7 +171,8 @@ class Runtime:
         return ZenohBus(self.keys, opt.listen, processes=opt.processes,
                         agents_per_process=opt.agents_per_process,
                         node_threads=opt.node_threads, lease_ms=opt.node_lease_ms,
-                        startup_timeout_s=opt.startup_timeout_s, log_dir=opt.log_dir)
+                        startup_timeout_s=opt.startup_timeout_s, log_dir=opt.log_dir,
+                        authenticate=not opt.listen_insecure)
 
     def _plan(self) -> NodePlan:
         return NodePlan(self.policy, self.n, self.radio, dtype=self.dtype,
