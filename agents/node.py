@@ -232,7 +232,9 @@ class AgentNode:
         return self._handlers[event.kind](event)
 
     def _on_observation(self, ev: Event) -> list:
-        if ev.round <= self.round:
+        # the orchestrator's latest observation starts the round, whatever its number: a
+        # forged or replayed one then costs at most the round it lands in, never the episode
+        if ev.round == self.round:
             return [Drop("late")]
         self.round, self.t_round_s = ev.round, ev.t_sim_s
         self.x = self.actor.embed(ev.array)

@@ -131,9 +131,13 @@ class HelperNode:
         return self._handlers[event.kind](event)
 
     def _on_uplink(self, ev: Event) -> list:
+        # only the round the helper computes next: a frame of a later round is ``early`` (a
+        # forged far-future uplink must not hold a UAV's slot against its real ones)
         n = ev.sender
-        if ev.round <= self.round or ev.round < self.x_round[n]:
+        if ev.round <= self.round:
             return [Drop("late")]
+        if ev.round > self._next_round():
+            return [Drop("early")]
         self.x[n] = ev.array
         self.x_round[n] = ev.round
         p = self.pending
@@ -141,8 +145,13 @@ class HelperNode:
             return self._compute(*p[:4])
         return []
 
+    def _next_round(self) -> int:
+        return self.pending[0] if self.pending is not None else self.round + 1
+
     def _on_ul_end(self, ev: Event) -> list:
-        if ev.round <= self.round:
+        # the orchestrator's latest UL_END sets the round, whatever its number (a forged or
+        # replayed one costs at most a round); only a repeat of the computed round is late
+        if ev.round == self.round or (self.pending is not None and ev.round == self.pending[0]):
             return [Drop("late")]
         out = []
         if self.pending is not None:  # a newer round overtook: finish the older one

@@ -83,10 +83,24 @@ def test_agent_refuses_malformed_and_late_events():
     assert node.handle(ev("dl_end", 0, np.zeros(1))) == [AgentDrop("shape")]
     node.handle(ev("observation", 3, _obs(0)))
     assert node.handle(ev("observation", 3, _obs(0))) == [AgentDrop("late")]
-    assert node.handle(ev("observation", 2, _obs(0))) == [AgentDrop("late")]
     assert node.handle(ev("downlink", 2, _m(0))) == [AgentDrop("late")]
     assert node.handle(ev("downlink", 3, np.zeros(MSG + 1))) == [AgentDrop("shape")]
     assert node.round == 3 and node.m_is_zero
+
+
+def test_a_forged_observation_costs_the_agent_one_round_not_the_episode():
+    """The orchestrator's latest observation starts the round: a forged far-future one is
+    answered (the orchestrator drops that uplink: not the round in progress), and the next
+    real observation brings the agent back in step."""
+    node = _agent()
+    node.handle(ev("observation", 3, _obs(0)))
+    forged = node.handle(ev("observation", 10**6, _obs(1)))
+    assert [s.round for s in forged] == [10**6]
+    assert node.handle(ev("downlink", 3, _m(0))) == [AgentDrop("late")]  # that round is lost
+    out = node.handle(ev("observation", 4, _obs(0)))
+    assert node.round == 4 and [(s.channel, s.round) for s in out] == [("ul", 4)]
+    act = node.handle(ev("downlink", 4, _m(0)))
+    assert [(s.channel, s.round) for s in act] == [("act", 4)]
 
 
 def test_agent_ablations_change_what_the_head_reads():
@@ -196,12 +210,28 @@ def test_helper_refuses_malformed_and_late_events():
     assert node.handle(hev("uplink", 0, np.zeros(EMBED + 1))) == [Drop("shape")]
     assert node.handle(hev("downlink", 0, np.zeros(MSG))) == [Drop("kind")]
     assert node.handle(hev("ul_end", 0, np.zeros(4))) == [Drop("shape")]
-    node.handle(hev("uplink", 2, _x(0), sender=0))
-    node.handle(hev("ul_end", 2, [1, 0, 0]))
-    assert node.handle(hev("uplink", 2, _x(1), sender=1)) == [Drop("late")]
-    assert node.handle(hev("ul_end", 2, [1, 0, 0])) == [Drop("late")]
-    assert node.handle(hev("uplink", 1, _x(0), sender=0)) == [Drop("late")]
-    assert isinstance(node.handle(hev("ul_end", 3, [0, 0, 0]))[0], Send)
+    node.handle(hev("uplink", 0, _x(0), sender=0))
+    assert isinstance(node.handle(hev("ul_end", 0, [1, 0, 0]))[0], Send)
+    assert node.handle(hev("uplink", 0, _x(1), sender=1)) == [Drop("late")]
+    assert node.handle(hev("ul_end", 0, [1, 0, 0])) == [Drop("late")]
+    assert isinstance(node.handle(hev("ul_end", 1, [0, 0, 0]))[0], Send)
+
+
+def test_a_forged_uplink_or_ul_end_costs_the_helper_at_most_one_round():
+    node = _helper()
+    # a far-future uplink is early: it must not hold UAV 0's slot against its real ones
+    assert node.handle(hev("uplink", 10**6, _x(1), sender=0)) == [Drop("early")]
+    node.handle(hev("uplink", 0, _x(0), sender=0))
+    node.handle(hev("ul_end", 0, [1, 0, 0]))
+    np.testing.assert_array_equal(node.x[0], _x(0))
+    # a forged far-future UL_END is computed (the orchestrator drops those downlinks) ...
+    assert {s.round for s in node.handle(hev("ul_end", 10**6, [0, 0, 0]))} == {10**6}
+    assert node.handle(hev("uplink", 1, _x(2), sender=0)) == [Drop("late")]  # round 1 lost
+    # ... and the next real one brings the helper back: round 2 is taken as usual
+    assert {s.round for s in node.handle(hev("ul_end", 1, [0, 0, 0]))} == {1}
+    assert node.handle(hev("uplink", 2, _x(2), sender=0)) == []
+    assert {s.round for s in node.handle(hev("ul_end", 2, [1, 0, 0]))} == {2}
+    np.testing.assert_array_equal(node.x[0], _x(2))
 
 
 # ---------------------------------------------------------------------------- the node host

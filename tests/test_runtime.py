@@ -319,6 +319,49 @@ def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
     assert len(read_trace(tmp_path / "t.mcap", "/drops")["/drops"]) == total
 
 
+@pytest.mark.zenoh
+def test_well_formed_lies_change_no_metric(tmp_path):
+    """An authenticated peer publishes well-formed lies between two rounds: a far-future
+    uplink on the helper's input, a far-future observation to agent 1, and UAV 0's uplink on
+    UAV 1's key. Each is dropped or costs nothing, and the episode flies as the clean run."""
+    scn = _scn(method="isha1")
+    pol = _policy("isha1")
+    with Runtime(scn, pol, options=RuntimeOptions(transport="direct")) as rt:
+        clean = rt.run_episode(0, max_rounds=8)
+    K, H, E = wire.Kind, wire.HELPER, wire.EMULATOR
+    with Runtime(scn, pol, options=RuntimeOptions()) as rt:
+        keys = rt.keys
+        far = 10**6
+        lies = {
+            keys.ul_rx(0): wire.encode(np.ones(63, np.float32), kind=K.UPLINK, sender=0,
+                                       receiver=H, round=far, t_sim_s=0.0),
+            keys.agent_ctl(1): wire.encode(np.ones(4, np.float32), kind=K.OBSERVATION,
+                                           sender=E, receiver=1, round=far, t_sim_s=0.0),
+            keys.ul_rx(1): wire.encode(np.ones(63, np.float32), kind=K.UPLINK, sender=0,
+                                       receiver=H, round=3, t_sim_s=0.0),
+        }
+        attacker = open_client(rt.endpoint, auth=rt.credentials.client_config())
+        pubs = {k: declare_publisher(attacker, k) for k in lies}
+        for p in pubs.values():
+            assert wait_matching(p, 3.0)
+
+        def on_round(info):
+            if info.round == 2:
+                for k, frame in lies.items():
+                    pubs[k].put(frame)
+                time.sleep(0.3)  # every lie lands before round 3 starts
+
+        try:
+            res = rt.run_episode(0, max_rounds=8, on_round=on_round)
+        finally:
+            attacker.close()
+    assert res.summary == clean.summary
+    assert [r["interval_s"] for r in res.rounds_log] == [r["interval_s"]
+                                                         for r in clean.rounds_log]
+    assert {"early", "address"} <= set(res.drops), res.drops
+    assert res.lost == clean.lost
+
+
 @pytest.mark.processes
 @pytest.mark.slow
 @pytest.mark.zenoh

@@ -42,7 +42,13 @@ __all__ = [
 
 Publish = Callable[[str, bytes, "int | None"], None]
 K = wire.Kind
-_ANY_UAV = -1  # an accepted sender: any UAV index below the run's N
+_ANY_UAV = -1  # an accepted sender: the UAV that the frame's key names
+
+
+def _key_uav(key: str) -> int | None:
+    """The UAV index a data key ends with (``.../ul/rx/3`` -> 3), else None."""
+    last = key.rsplit("/", 1)[-1]
+    return int(last) if last.isdigit() else None
 _DROPS = (agent_node.Drop, helper_node.Drop)
 
 
@@ -230,8 +236,11 @@ class NodeHost:
         kinds, sender, receiver = accepts
         if msg.kind not in kinds:
             return self._drop(key, "kind", payload)
-        from_ok = (0 <= msg.sender < self.wiring.n_uavs) if sender == _ANY_UAV \
-            else msg.sender == sender
+        # a UAV's frame must come on that UAV's own key (ul/rx/<n> carries UAV n's uplink only)
+        if sender == _ANY_UAV:
+            from_ok = msg.sender == _key_uav(key) and 0 <= msg.sender < self.wiring.n_uavs
+        else:
+            from_ok = msg.sender == sender
         if not from_ok or msg.receiver != receiver:
             return self._drop(key, "address", payload)
         return self._event(kind=K(msg.kind).name.lower(), round=msg.round,
