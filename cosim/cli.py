@@ -222,6 +222,9 @@ def _refuse_conflicts(args) -> None:
     if args.listen and args.listen_insecure:
         raise UserError("--listen", "cannot be combined with --listen-insecure (one hub: either "
                                     "every session shows the run's credentials or none does)")
+    if args.force and args.resume:
+        raise UserError("--force", "cannot be combined with --resume (replace the folder, or "
+                                   "continue the sweep in it)")
     if args.address and args.backend != "ray":
         raise UserError("--address", "applies to --backend ray only", args.address)
     if args.no_sweep:
@@ -254,7 +257,7 @@ def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
                              listen_insecure=bool(args.listen_insecure))
     results = run_scenario(scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
                            options=options, trace=not args.no_trace, source=source,
-                           progress=not args.quiet)
+                           progress=not args.quiet, force=args.force)
     print(f"cosim run: {len(results)} episode(s) -> {args.out} "
           f"(episodes.csv, messages.parquet, energy.csv, manifest.json, report.md"
           + (", traces/" if not args.no_trace else "") + ")")
@@ -282,8 +285,8 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
     try:
         outcome = run_sweep(scn, args.out, options=options, jobs=jobs,
                             backend=args.backend or "local", address=args.address,
-                            resume=args.resume, only=args.only, progress=bar,
-                            command=command_line())
+                            resume=args.resume, force=args.force, only=args.only,
+                            progress=bar, command=command_line())
     finally:
         bar.stop()
     print(f"cosim run: {len(outcome.cells)} cell(s): {len(outcome.ran)} ran, "
@@ -353,6 +356,9 @@ def _add_run_parser(sub) -> None:
     g = p.add_argument_group("outputs")
     g.add_argument("--out", default=None, metavar="DIR",
                    help="output directory (default: results/<scenario>-<date>-<time>)")
+    g.add_argument("--force", action="store_true",
+                   help="replace DIR whole when it holds an earlier uav-cosim run or sweep (a "
+                        "folder that is not empty is refused otherwise)")
     g.add_argument("--no-trace", action="store_true", help="do not write MCAP traces")
     g.add_argument("--no-report", action="store_true",
                    help="sweep: do not write report.md / report.html at the end")

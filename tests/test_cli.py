@@ -128,6 +128,7 @@ CONFLICTS = [
     (("--listen", "tcp/127.0.0.1:7447", "--listen-insecure", "tcp/127.0.0.1:7448"),
      ("--listen", "--listen-insecure")),
     (("--address", "ray://x:10001"), ("--address", "--backend")),
+    (("--force", "--resume"), ("--force", "--resume")),
     (("--address", "ray://x:10001", "--backend", "local"), ("--address", "--backend")),
     (("--no-sweep", "--resume"), ("--resume", "--no-sweep")),
     (("--no-sweep", "--only", "seed=1"), ("--only", "--no-sweep")),

@@ -201,3 +201,57 @@ def test_listen_writes_the_access_file_an_observer_needs(tmp_path, policy_file, 
     assert mode == 0o600
     assert listen in seen["endpoints"] and seen["run_id"].startswith("r")
     assert (seen["creds"] is not None) == (flag == "--listen")
+
+
+# ---------------------------------------------------------------------------- output folders
+def test_a_run_never_writes_over_another_folder(tmp_path, policy_file, capsys):
+    """A run starts only in a new or empty folder; --force replaces an earlier uav-cosim output
+    whole (no stale trace of a longer run is left), and never empties a foreign folder."""
+    first = _run(tmp_path, "run", policy_file, "--episodes", "2")
+    assert (first / "traces" / "episode_001.mcap").exists()
+    before = (first / "episodes.csv").read_bytes()
+    common = ["run", SMOKE, "--out", str(first), "--policy", policy_file, "--quiet",
+              "--no-sweep", "--episodes", "1"]
+    assert main(common) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "an earlier run" in err and "--force" in err
+    assert (first / "episodes.csv").read_bytes() == before  # nothing was touched
+    assert main([*common, "--force"]) == 0
+    assert not (first / "traces" / "episode_001.mcap").exists()
+    assert len(pd.read_csv(first / "episodes.csv")) == 1
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    for extra in ([], ["--force"]):
+        assert main(["run", SMOKE, "--out", str(foreign), "--policy", policy_file, "--quiet",
+                     "--no-sweep", *extra]) == 2
+        assert "notes.txt" in capsys.readouterr().err
+    assert (foreign / "notes.txt").read_text() == "keep me"
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert main(["run", SMOKE, "--out", str(afile), "--policy", policy_file, "--quiet",
+                 "--no-sweep"]) == 2
+    assert "is a file" in capsys.readouterr().err
+
+
+def test_claim_output_folder_between_runs_and_sweeps(tmp_path):
+    from cosim.errors import UserError
+    from cosim.jobs.outdir import claim_output_folder
+
+    sweep = tmp_path / "sweep"
+    (sweep / "cells").mkdir(parents=True)
+    with pytest.raises(UserError, match="an earlier sweep.*--resume"):
+        claim_output_folder(sweep, sweep=True)
+    with pytest.raises(UserError, match="an earlier sweep"):
+        claim_output_folder(sweep)  # a single run into a sweep folder
+    assert claim_output_folder(sweep, sweep=True, resume=True) == sweep
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "manifest.json").write_text(json.dumps({"tool": "uav-cosim run"}))
+    with pytest.raises(UserError, match="holds no sweep"):
+        claim_output_folder(run, sweep=True, resume=True)
+    with pytest.raises(UserError, match="an earlier run"):
+        claim_output_folder(run, sweep=True)
+    claim_output_folder(run, sweep=True, force=True)
+    assert list(run.iterdir()) == []
+    assert claim_output_folder(tmp_path / "new" / "deep").is_dir()

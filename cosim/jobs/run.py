@@ -34,6 +34,7 @@ from cosim.atomic import (
 )
 from cosim.errors import UserError
 from cosim.jobs.manifest import run_manifest
+from cosim.jobs.outdir import claim_output_folder
 from cosim.jobs.progress import RunProgress
 from cosim.net.auth import write_access
 from cosim.policy import Policy, load_shipped, shipped_path
@@ -166,19 +167,19 @@ def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
 def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: str | None = None,
                  options: RuntimeOptions | None = None, trace: bool = True,
                  command: list[str] | None = None, progress: bool = True,
-                 source: str = "", on_round=None) -> list[EpisodeResult]:
+                 source: str = "", on_round=None, force: bool = False) -> list[EpisodeResult]:
     """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``.
 
     ``on_round(RoundInfo)`` is called after every round (after the progress bar). A
     ``KeyboardInterrupt`` (Ctrl-C) finishes the trace in flight, writes the outputs of the
-    completed episodes and is re-raised."""
+    completed episodes and is re-raised. ``out`` must be new or empty; ``force`` replaces an
+    earlier uav-cosim output there (see cosim.jobs.outdir)."""
     policy, ppath = _load_policy(scn, policy_path)
     options = options or RuntimeOptions()
     episodes = int(episodes or scn.evaluation.episodes)
     if episodes < 1:
         raise UserError("--episodes", "must be >= 1", episodes)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = claim_output_folder(out, force=force)
     if trace:
         (out / "traces").mkdir(exist_ok=True)
     if options.processes and options.log_dir is None:  # keep the node processes' logs

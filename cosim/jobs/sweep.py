@@ -33,6 +33,7 @@ from cosim.atomic import write_json_atomic, write_parquet_atomic, write_text_ato
 from cosim.dotted import parse_assignment
 from cosim.errors import UserError
 from cosim.jobs.manifest import sweep_manifest
+from cosim.jobs.outdir import claim_output_folder
 
 CELL_MARKER = "cell.json"
 
@@ -226,6 +227,7 @@ def run_sweep(
     backend: str = "local",
     address: str | None = None,
     resume: bool = False,
+    force: bool = False,
     only: Iterable[str] = (),
     no_sweep: bool = False,
     progress: Callable[..., Any] | None = None,
@@ -238,12 +240,7 @@ def run_sweep(
     `RuntimeOptions` fields), `source`, `command`."""
     out = Path(out)
     cells = plan(scn, only, no_sweep)
-    out.mkdir(parents=True, exist_ok=True)
-    if not resume and (out / "cells").exists() and any(
-        is_finished(out, c) for c in cells
-    ):
-        raise UserError("--out", "holds finished cells of an earlier sweep; pass --resume to "
-                                 "continue it or choose another folder", str(out))
+    claim_output_folder(out, sweep=True, resume=resume, force=force)
     todo = [c for c in cells if not is_finished(out, c)]
     skipped = [c.cell_id for c in cells if c not in todo]
     episodes_per_cell = options.get("episodes") or scn.evaluation.episodes
