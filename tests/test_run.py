@@ -91,8 +91,9 @@ def test_transport_does_not_change_the_physics(tmp_path, policy_file):
 
 def test_user_errors_exit_2(tmp_path, policy_file, capsys):
     out = str(tmp_path / "x")
-    assert main(["run", SMOKE, "--out", out, "--quiet", "--no-sweep"]) == 2
-    # the shipped isha1 policy flies the paper's 4 UAVs; smoke has 3
+    assert main(["run", SMOKE, "--out", out, "--quiet", "--no-sweep",
+                 "--set", "world.num_uavs=5"]) == 2
+    # the shipped smoke policy flies the smoke scenario's 3 UAVs, not 5
     assert "world.num_uavs" in capsys.readouterr().err
     assert main(["run", SMOKE, "--out", out, "--quiet", "--no-sweep", "--set", "method=isha2"]) == 2
     assert "--policy" in capsys.readouterr().err  # nothing shipped for isha2
@@ -132,7 +133,7 @@ def test_ctrl_c_keeps_completed_episodes_and_finishes_the_trace(tmp_path, policy
 
 @pytest.mark.processes
 def test_none_method_runs_from_a_policy_file(tmp_path):
-    # no shipped `none` policy for smoke: a fresh one saved to a file flies; no radio at all
+    # a fresh `none` policy saved to a file flies; no radio at all
     path = tmp_path / "none.pt"
     Policy.fresh("none", 3, seed=3).save(path)
     out = _run(tmp_path, "none", str(path), "--set", "method=none", "--transport", "direct")
