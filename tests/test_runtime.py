@@ -265,6 +265,23 @@ def _garbage(kind, sender, receiver, shape):
     ]
 
 
+def _publish_at_round(rt, frames: dict, at: int = 2):
+    """An authenticated peer's session with a publisher per key of ``frames`` ({key: [bytes]})
+    and an ``on_round`` that publishes them all after round ``at``, then lets them land."""
+    attacker = open_client(rt.endpoint, auth=rt.credentials.client_config())
+    pubs = {k: declare_publisher(attacker, k) for k in frames}
+    for p in pubs.values():
+        assert wait_matching(p, 3.0)
+
+    def on_round(info):
+        if info.round == at:
+            for k, payloads in frames.items():
+                for f in payloads:
+                    pubs[k].put(f)
+            time.sleep(0.3)  # every frame lands (and nodes report) before the next round
+    return attacker, on_round
+
+
 @pytest.mark.zenoh
 def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
     scn = _scn(method="isha1")
@@ -287,17 +304,7 @@ def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
         plan[keys.att_tx] = _garbage(K.ATTENTION, H, E, (3, 1, 3))
         plan[f"{keys.root}/junk/tx/x"] = [b"whatever"]
         total = sum(len(v) for v in plan.values())
-        attacker = open_client(rt.endpoint, auth=rt.credentials.client_config())
-        pubs = {k: declare_publisher(attacker, k) for k in plan}
-        for p in pubs.values():
-            assert wait_matching(p, 3.0)
-
-        def on_round(info):
-            if info.round == 2:
-                for k, frames in plan.items():
-                    for f in frames:
-                        pubs[k].put(f)
-                time.sleep(0.3)  # let the nodes report before the next round
+        attacker, on_round = _publish_at_round(rt, plan)
 
         try:
             res = rt.run_episode(0, max_rounds=12, on_round=on_round,
@@ -340,16 +347,7 @@ def test_well_formed_lies_change_no_metric(tmp_path):
             keys.ul_rx(1): wire.encode(np.ones(63, np.float32), kind=K.UPLINK, sender=0,
                                        receiver=H, round=3, t_sim_s=0.0),
         }
-        attacker = open_client(rt.endpoint, auth=rt.credentials.client_config())
-        pubs = {k: declare_publisher(attacker, k) for k in lies}
-        for p in pubs.values():
-            assert wait_matching(p, 3.0)
-
-        def on_round(info):
-            if info.round == 2:
-                for k, frame in lies.items():
-                    pubs[k].put(frame)
-                time.sleep(0.3)  # every lie lands before round 3 starts
+        attacker, on_round = _publish_at_round(rt, {k: [f] for k, f in lies.items()})
 
         try:
             res = rt.run_episode(0, max_rounds=8, on_round=on_round)
