@@ -270,11 +270,6 @@ def _check_options(kind: str, name: str, options: dict) -> None:
         raise TypeError(f"unknown option(s) {unknown} for {name!r} (accepted: {allowed})")
 
 
-def _check_agents(method: Method, n_agents: int) -> None:
-    _check_positive_int(n_agents, "n_agents")
-    method.check_agents(n_agents)
-
-
 def build_message_fn(
     name: str | Method, n_agents: int, embed_dim: int = EMBED_DIM, **options
 ) -> nn.Module:
@@ -287,7 +282,7 @@ def build_message_fn(
     method = Method.parse(name)
     kind, k = method.kind, method.k
     _check_options(kind, name, options)
-    _check_agents(method, n_agents)
+    method.check_agents(n_agents)
     if kind == "none":
         return NoMessage(n_agents, embed_dim)
     if kind == "vanilla":
@@ -305,7 +300,7 @@ def message_dim(name: str | Method, n_agents: int, embed_dim: int = EMBED_DIM, *
     """
     method = Method.parse(name)
     _check_options(method.kind, name, options)
-    _check_agents(method, n_agents)
+    method.check_agents(n_agents)
     _check_positive_int(embed_dim, "embed_dim")
     sub_dim = _check_positive_int(options.get("sub_dim", SUB_DIM), "sub_dim")
     return method.message_dim(n_agents, embed_dim, sub_dim)
