@@ -47,20 +47,21 @@ def claim_output_folder(out: str | Path, *, sweep: bool = False, resume: bool = 
     if not out.exists() or not any(out.iterdir()):
         out.mkdir(parents=True, exist_ok=True)
         return out
+    is_sweep, is_run = _is_sweep(out), _tool_of(out) is not None
     if resume:
-        if sweep and _is_sweep(out):
+        if sweep and is_sweep:
             return out
         raise UserError("--out", "--resume continues a sweep in its own folder; this one holds "
                                  "no sweep", str(out))
-    if force and (_tool_of(out) is not None or _is_sweep(out)):
+    if force and (is_run or is_sweep):
         shutil.rmtree(out)
         out.mkdir(parents=True)
         return out
     if force:
         raise UserError("--out", f"holds files that are not a uav-cosim output ({_listing(out)}); "
                                  "--force replaces only an earlier run or sweep", str(out))
-    what = ("an earlier sweep" if _is_sweep(out) else
-            "an earlier run" if _tool_of(out) else f"other files ({_listing(out)})")
-    hint = ("pass --resume to continue it, " if sweep and _is_sweep(out) else "")
+    what = ("an earlier sweep" if is_sweep else
+            "an earlier run" if is_run else f"other files ({_listing(out)})")
+    hint = "pass --resume to continue it, " if sweep and is_sweep else ""
     raise UserError("--out", f"is not empty: it holds {what}; {hint}pass --force to replace it "
                              "whole, or choose another folder", str(out))
