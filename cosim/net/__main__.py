@@ -59,9 +59,11 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
+    from cosim.mathkernels import warm_math_kernels
     from cosim.policy import Policy
 
     torch.set_num_threads(max(1, args.threads))
+    warm_math_kernels()  # before any threaded math: see cosim.mathkernels
     policy = Policy.load(args.policy)
     plan = NodePlan(policy, policy.num_uavs, radio=args.node == "helper", dtype=args.dtype,
                     deterministic=not args.stochastic, seed=args.seed, ablation=args.ablation,

@@ -14,3 +14,7 @@ Modules:
 * :mod:`cosim.plant.rng`: random draws from one generator or one per environment;
 * :mod:`cosim.plant.pettingzoo`: a PettingZoo ``ParallelEnv`` over one environment.
 """
+
+from cosim.mathkernels import warm_math_kernels
+
+warm_math_kernels()  # before any batched cos/sin: see cosim.mathkernels
