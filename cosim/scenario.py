@@ -113,6 +113,11 @@ class RewardConfig(_Section):
         "ramped linearly from 0 at the radius to this at contact (0 = the paper's reward)"
     )
     safety_radius_m: Positive = Field(30.0, description="where the collision penalty starts")
+    progress_weight: NonNegative = Field(
+        0.0, description="ours: reward per distance_unit_m of progress towards the own "
+        "destination in a step (0 = the paper's reward); it makes flying on pay at low speed, "
+        "where the paper's r+ pays hovering about as well as arriving"
+    )
 
 
 class WorldConfig(_Section):

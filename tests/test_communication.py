@@ -187,6 +187,26 @@ def test_collision_penalty_ramps_inside_the_safety_radius():
                                                       dtype=torch.float64))
 
 
+def test_progress_reward_pays_the_distance_gained_and_nothing_for_hovering():
+    """rp = progress_weight * (distance gained this step) / distance_unit_m, on top of r+; a
+    hovering UAV earns exactly the paper's r+, and with the weight at 0 nothing changes."""
+    def one_step(weight, velocity):
+        rw = RewardConfig(collision_weight=0.0, distance_unit_m=20.0, progress_weight=weight)
+        w = World(WorldConfig(num_uavs=2, wind=NO_WIND, reward=rw, destination_m=(0.0, 0.0),
+                              horizon_s=100.0), dtype=torch.float64)
+        w.reset(positions=torch.tensor([[[300.0, 0.0], [0.0, 400.0]]]),
+                velocities=torch.tensor([[[-velocity, 0.0], [0.0, 0.0]]]))
+        _, r, info = w.step(torch.zeros(1, 2, 2), 0.5)
+        return r[0], info["r_plus"][0]
+    paper, _ = one_step(0.0, 10.0)
+    r, r_plus = one_step(8.0, 10.0)
+    # UAV 0 flew 5 m closer (10 m/s for 0.5 s): 8 * 5 / 20 = 2 more than the paper's reward
+    assert torch.allclose(r - paper, torch.tensor([2.0, 0.0], dtype=torch.float64))
+    assert torch.allclose(r_plus, r)  # rp counts as a goal term, not as a cost
+    # UAV 1 hovered: exactly the paper's r+ = (400 / 20) ** -0.5
+    assert math.isclose(float(r[1]), (400 / 20) ** -0.5, rel_tol=1e-12)
+
+
 # ------------------------------------------------------------------------------ silent landed
 @pytest.mark.parametrize("method", ["vanilla", "mha3", "isha3", "isha1"])
 def test_a_landed_uav_enters_nobodys_message(method):

@@ -8,10 +8,14 @@ Per UAV ``n`` active at the start of the step, evaluated on the state at the *en
     r-    = -(collision_weight / N) * sum_{m != n, m active at the end of the step}
                 d(|p_n - p_m|) ** -0.5
     rc    = -collision_penalty * sum_{m != n, active} max(0, 1 - |p_n - p_m| / safety_radius_m)
-    r     = r+ + r- + rc
+    rp    = progress_weight * (|p_n - p_g,n| at the step's start - at its end) / distance_unit_m
+    r     = r+ + rp + r- + rc
 
 (``rc`` is ours, 0 in the paper scenario: a cost that SAC cannot trade against travel time,
-for benchmarks where avoiding each other must be learnt.)
+for benchmarks where avoiding each other must be learnt. ``rp`` is ours too, 0 in the paper
+scenario: at low speed and on short trips the paper's r+ pays hovering at the start about as
+well as arriving, so without it SAC has little reason to fly; it is a potential difference, so
+a detour costs exactly the extra distance it flies.)
 
 ``N`` is ``num_uavs`` (fixed, as in the paper's 1/N); ``min_distance_m`` guards the singularity.
 A UAV that is not rewarded (landed before the step, or in a done environment) gets 0.
@@ -36,18 +40,25 @@ def reward_terms(
     cfg: RewardConfig,
     n_uavs: int,
     scratch: torch.Tensor,
+    d_goal_before: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(reward, r_plus, r_minus)`` ``(E, N)``; ``r_minus`` includes ``rc``.
+    """``(reward, r_plus, r_minus)`` ``(E, N)``; ``r_plus`` includes ``rp``, ``r_minus``
+    includes ``rc``.
 
     ``d_goal`` ``(E, N)``: distance to the own destination; ``d_m`` ``(E, N, N)``: pair
     distances, inf to oneself and to inactive UAVs (so their terms vanish); ``rewarded``
     ``(E, N)``: who earns a reward this step. ``scratch``: a tensor shaped like ``d_m``,
-    overwritten (no multi-MB temporary per step).
+    overwritten (no multi-MB temporary per step). ``d_goal_before`` ``(E, N)``: the distance
+    to the own destination at the step's start (needed when ``progress_weight`` > 0).
     """
     inv_unit = 1.0 / cfg.distance_unit_m
     r_plus = torch.clamp(
         torch.rsqrt(torch.clamp(d_goal, min=cfg.min_distance_m) * inv_unit), max=cfg.goal_cap
     )
+    if cfg.progress_weight > 0:
+        if d_goal_before is None:
+            raise ValueError("progress_weight > 0 needs the distance at the step's start")
+        r_plus = r_plus + (cfg.progress_weight * inv_unit) * (d_goal_before - d_goal)
     inv = scratch
     torch.clamp(d_m, min=cfg.min_distance_m, out=inv)
     inv.mul_(inv_unit).rsqrt_()

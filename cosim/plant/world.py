@@ -253,11 +253,13 @@ class World:
         live = ~self.done
         rewarded = live[:, None] & ~self.arrived
         t0 = self.time_s
+        d_before = (norm2(self.position - self.destination)
+                    if self.cfg.reward.progress_weight > 0 else None)
         just_arrived, steps_on, onsets = self._integrate(n_sub, h, live, acc, acc_old, switch, gen)
         timeout = self._advance_clock(live, t0, steps_on, h)
         self.action = torch.where(live[:, None, None], a, self.action)
         last_on = live & (t0 + (n_sub - 1) * h < self.cfg.horizon_s - TIME_EPS_S)
-        end = self._end_of_step(live, rewarded, last_on)
+        end = self._end_of_step(live, rewarded, last_on, d_before)
         onsets += end.onsets
         self._metrics.count_round(live)
         return self.observe(), end.reward, self._step_info(
@@ -361,7 +363,8 @@ class World:
         return p1, v1, newly
 
     def _end_of_step(
-        self, live: torch.Tensor, rewarded: torch.Tensor, last_on: torch.Tensor
+        self, live: torch.Tensor, rewarded: torch.Tensor, last_on: torch.Tensor,
+        d_goal_before: torch.Tensor | None = None,
     ) -> _EndOfStep:
         """The reward on the end-of-step state and the last sub-step's metrics sample (of the
         environments that integrated it, ``last_on``), from one masked distance tensor."""
@@ -369,7 +372,8 @@ class World:
         d_m = self._contacts.masked_distances(self.position, active, out=True)
         d_goal = norm2(self.position - self.destination)
         reward, r_plus, r_minus = reward_terms(
-            d_goal, d_m, rewarded, self.cfg.reward, self.n_uavs, self._contacts.scratch)
+            d_goal, d_m, rewarded, self.cfg.reward, self.n_uavs, self._contacts.scratch,
+            d_goal_before)
         nearest, at_risk, onsets = self._contacts.sample(
             d_m, last_on, active & last_on[:, None], self._metrics)
         return _EndOfStep(reward, r_plus, r_minus, d_goal, active, nearest, at_risk, onsets)
