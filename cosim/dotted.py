@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-from cosim.errors import ScenarioError
+from cosim.errors import ScenarioError, short_repr
 
 
 def set_dotted(data: dict, key: str, value: Any) -> None:
@@ -20,7 +20,8 @@ def set_dotted(data: dict, key: str, value: Any) -> None:
     for part in parts[:-1]:
         child = node.setdefault(part, {})
         if not isinstance(child, dict):
-            raise ScenarioError(key, f"{part!r} is not a section (it holds {child!r})")
+            raise ScenarioError(key, f"{short_repr(part)} is not a section (it holds "
+                                     f"{short_repr(child)})")
         node = child
     node[parts[-1]] = value
 

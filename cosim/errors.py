@@ -6,11 +6,33 @@
 
 from __future__ import annotations
 
+import reprlib
 from typing import Any
 
-__all__ = ["UserError", "ScenarioError"]
+__all__ = ["UserError", "ScenarioError", "shorten", "short_repr"]
 
 _NO_VALUE = object()
+
+EXCERPT = 200  # characters of the user's input an error may quote (the value, a key)
+
+# a repr that stops early in a large value (a list of thousands, a long string): bounded work
+_repr = reprlib.Repr()
+_repr.maxlevel, _repr.maxlist, _repr.maxtuple, _repr.maxdict, _repr.maxset = 3, 12, 12, 8, 8
+_repr.maxstring = _repr.maxother = _repr.maxlong = EXCERPT
+
+
+def shorten(text: str, limit: int = EXCERPT) -> str:
+    """`text` cut to `limit` characters, the cut marked by an ellipsis: an error that quotes the
+    user's input stays one readable line however large that input is."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def short_repr(value: Any, limit: int = EXCERPT) -> str:
+    """The repr of `value`, at most `limit` characters."""
+    try:
+        return shorten(_repr.repr(value), limit)
+    except ValueError:  # an int too long to print in decimal
+        return f"<{type(value).__name__}>"
 
 
 class UserError(ValueError):
@@ -19,9 +41,10 @@ class UserError(ValueError):
 
     ``str()`` is ``"[<source>: ]<key>: <message> (got <value>)"``: ``source`` (the file the
     key was read from) only when given, ``<key>: `` left out when ``key`` is empty, `` (got
-    ...)`` when no value is given. ``text`` replaces that rendering where one error names
-    several keys (a scenario file with several mistakes); ``key`` and ``value`` then describe
-    the first. It is a ``ValueError``, so callers that expect one keep working."""
+    ...)`` only when a value is given; the key and the value are cut to ``EXCERPT`` characters.
+    ``text`` replaces that rendering where one error names several keys (a scenario file with
+    several mistakes); ``key`` and ``value`` then describe the first. It is a ``ValueError``,
+    so callers that expect one keep working."""
 
     def __init__(self, key: str, message: str, value: Any = _NO_VALUE, *,
                  source: str | None = None, text: str | None = None) -> None:
@@ -40,9 +63,9 @@ class UserError(ValueError):
     def __str__(self) -> str:
         if self._text is not None:
             return self._text
-        text = f"{self.key}: {self.message}" if self.key else self.message
+        text = f"{shorten(self.key)}: {self.message}" if self.key else self.message
         if self.has_value:
-            text = f"{text} (got {self.value!r})"
+            text = f"{text} (got {short_repr(self.value)})"
         return f"{self.source}: {text}" if self.source else text
 
 

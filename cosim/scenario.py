@@ -3,7 +3,8 @@ are in cosim.dotted, the generated reference in cosim.scenario_docs).
 
 Every section refuses unknown keys (a typo must never be silently ignored) and every number is
 range-checked. Errors are raised as `ScenarioError`, whose message names the dotted key and the
-offending value, so the CLI can print it and exit 2.
+offending value, so the CLI can print it and exit 2. The YAML itself is read within bounds (size,
+depth, no aliases: cosim.yaml_limits).
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -28,17 +28,19 @@ from pydantic import (
 
 from agents.spaces import OBS_DIM
 from cosim.dotted import apply_overrides
-from cosim.errors import ScenarioError
+from cosim.errors import ScenarioError, short_repr, shorten
+from cosim.yaml_limits import load_text, read_file
 from helper.method import Method
 
 SWEEP_SPECIAL_KEYS = ("method", "seed")
+MAX_ERROR_LINES = 20  # mistakes listed for one file; the rest are counted
 
 
 class _KeyedError(ValueError):
     """A cross-field check that knows which dotted key is at fault."""
 
     def __init__(self, key: str, value: Any, reason: str):
-        super().__init__(f"{key}: {reason} (got {value!r})")
+        super().__init__(f"{key}: {reason} (got {short_repr(value)})")
         self.key, self.value, self.reason = key, value, reason
 
 
@@ -317,18 +319,21 @@ class Scenario(_Section):
 # ---------------------------------------------------------------------------- loading
 def _format_validation_error(err: ValidationError, source: str) -> str:
     lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    errors = err.errors()
+    for e in errors[:MAX_ERROR_LINES]:
+        key = shorten(".".join(str(p) for p in e["loc"]) or "(top level)")
         keyed = (e.get("ctx") or {}).get("error")
         if isinstance(keyed, _KeyedError):
             lines.append(f"{source}: {keyed}")
         elif e["type"] == "extra_forbidden":
-            lines.append(f"{source}: {key}: unknown key (value {e['input']!r})")
+            lines.append(f"{source}: {key}: unknown key (value {short_repr(e['input'])})")
         elif e["type"] == "missing":
             lines.append(f"{source}: {key}: required key is missing")
         else:
             msg = e["msg"].removeprefix("Value error, ")
-            lines.append(f"{source}: {key}: {msg} (got {e['input']!r})")
+            lines.append(f"{source}: {key}: {msg} (got {short_repr(e['input'])})")
+    if len(errors) > MAX_ERROR_LINES:
+        lines.append(f"{source}: ... and {len(errors) - MAX_ERROR_LINES} more")
     return "\n".join(lines)
 
 
@@ -345,15 +350,10 @@ def _validation_error(err: ValidationError, source: str) -> ScenarioError:
 
 
 def parse_yaml(text: str, source: str = "<string>") -> dict:
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError(source, f"invalid YAML at {where}: {problem}") from None
-    if data is None:
-        data = {}
+    data = load_text(text, source)
+    if data is None:  # an empty file is more likely a mistake than a wish for all defaults
+        raise ScenarioError(source, "the scenario is empty (no keys, only comments or null); "
+                                    "write {} for all defaults")
     if not isinstance(data, dict):
         raise ScenarioError(source, f"a scenario must be a mapping (got {type(data).__name__})")
     return data
@@ -371,11 +371,7 @@ def from_dict(data: dict, source: str = "<scenario>") -> Scenario:
 def load(path: str | Path, overrides: list[str] | None = None) -> Scenario:
     """Read, override (`KEY=VALUE` strings) and validate a scenario file."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(str(path), f"cannot read scenario file ({exc.strerror})") from None
-    data = parse_yaml(text, str(path))
+    data = parse_yaml(read_file(path), str(path))
     if overrides:
         data = apply_overrides(data, overrides)
     return from_dict(data, str(path))
@@ -412,7 +408,7 @@ def _resolve_key(base: dict, key: str, source: str) -> None:
     for part in key.split("."):
         walked.append(part)
         if not isinstance(node, dict) or part not in node:
-            raise ScenarioError(f"sweep.{key}", f"unknown key {'.'.join(walked)!r}",
+            raise ScenarioError(f"sweep.{key}", f"unknown key {short_repr('.'.join(walked))}",
                                 source=source)
         node = node[part]
 

@@ -98,3 +98,67 @@ def test_hash_ignores_sweep_and_tracks_values():
     b = S.from_dict({})
     c = S.from_dict({"seed": 3})
     assert a.short_hash() == b.short_hash() != c.short_hash()
+
+
+# ------------------------------------------------------------------ bad input: short refusals
+LAUGHS = "lol: &a0 [lol]\n" + "".join(
+    f"l{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]\n" for i in range(1, 8)
+)  # 9^7 strings once the aliases are expanded
+
+
+@pytest.mark.parametrize(
+    "yaml_text, needle",
+    [
+        (LAUGHS, "anchors and aliases (&name, *name) are not accepted"),
+        ("name: " + "[" * 500 + "]" * 500, "nested deeper than 64 levels (at line 1, column 70)"),
+        ("description: '" + "x" * (1 << 20) + "'", "larger than the limit of 1048576 bytes"),
+        ("", "the scenario is empty"),
+        ("# nothing yet\n", "the scenario is empty"),
+        ("null\n", "the scenario is empty"),
+    ],
+)
+def test_bad_input_is_refused_in_one_short_message(yaml_text, needle):
+    with pytest.raises(S.ScenarioError) as info:
+        S.from_dict(S.parse_yaml(yaml_text, "x.yaml"), "x.yaml")
+    assert needle in str(info.value)
+    assert str(info.value).startswith("x.yaml") and len(str(info.value)) < 300
+
+
+def test_yaml_node_count_is_bounded(monkeypatch):
+    from cosim import yaml_limits
+
+    monkeypatch.setattr(yaml_limits, "MAX_NODES", 50)
+    S.parse_yaml("sweep: {seed: [" + ", ".join(["0"] * 40) + "]}", "x.yaml")
+    with pytest.raises(S.ScenarioError, match="more than 50 YAML nodes"):
+        S.parse_yaml("sweep: {seed: [" + ", ".join(["0"] * 60) + "]}", "x.yaml")
+
+
+def test_a_large_file_is_refused_unread(tmp_path):
+    path = tmp_path / "big.yaml"
+    path.write_bytes(b"# " + b"x" * (1 << 20) + b"\n")
+    with pytest.raises(S.ScenarioError, match="larger than the limit of 1048576 bytes"):
+        S.load(path)
+    path.write_bytes(b"name: \xff\n")
+    with pytest.raises(S.ScenarioError, match="not UTF-8"):
+        S.load(path)
+    path.write_text("{}  # every default, on purpose\n")  # what the empty-file error suggests
+    assert S.load(path).name == "unnamed"
+
+
+def test_errors_quote_at_most_a_short_excerpt():
+    from cosim.errors import UserError
+
+    assert len(str(UserError("k", "bad", "x" * 100_000))) < 230
+    huge = "world: {num_uavs: '" + "7" * 100_000 + "'}"
+    with pytest.raises(S.ScenarioError) as info:
+        S.from_dict(S.parse_yaml(huge, "x.yaml"), "x.yaml")
+    assert len(str(info.value)) < 300 and "..." in str(info.value)
+    typos = "world:\n" + "".join(f"  typo{i}: 1\n" for i in range(100))
+    with pytest.raises(S.ScenarioError) as info:
+        S.from_dict(S.parse_yaml(typos, "x.yaml"), "x.yaml")
+    lines = str(info.value).splitlines()
+    assert len(lines) == 21 and lines[-1] == "x.yaml: ... and 80 more"
+    with pytest.raises(S.ScenarioError) as info:  # a tag the safe loader refuses, quoted short
+        S.parse_yaml("name: !<tag:" + "t" * 100_000 + "> x", "x.yaml")
+    assert len(str(info.value)) < 300
+

@@ -1,0 +1,94 @@
+"""Scenario YAML read within fixed bounds: a mistaken or hostile file is refused quickly, in one
+line, instead of exhausting memory, the stack or the terminal.
+
+The bounds: the file's size, the nesting depth and the number of nodes. Anchors and aliases
+(`&name`, `*name`) are refused: a few hundred bytes of nested aliases stand for millions of
+values (the "billion laughs"), and a scenario has nothing that needs them. Each refusal is a
+`ScenarioError` keyed by the file, saying which limit and its value, with the line and column.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cosim.errors import ScenarioError, shorten
+
+MAX_BYTES = 1 << 20  # 1 MiB: a shipped scenario is under 10 KiB
+MAX_DEPTH = 64  # nested mappings and lists; a scenario needs 4
+MAX_NODES = 100_000  # scalars, mappings and lists; refused before they are all built
+
+
+class _Refused(Exception):
+    def __init__(self, reason: str, mark: Any):
+        super().__init__(reason)
+        self.reason, self.mark = reason, mark
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """The safe loader, checking each node as it is composed (before recursing into it)."""
+
+    def __init__(self, stream: str):
+        super().__init__(stream)
+        self._depth = 0
+        self._nodes = 0
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            raise _Refused("YAML anchors and aliases (&name, *name) are not accepted in "
+                           "scenario files; write each value out", event.start_mark)
+        self._nodes += 1
+        if self._nodes > MAX_NODES:
+            raise _Refused(f"more than {MAX_NODES} YAML nodes (values, lists, mappings)",
+                           event.start_mark)
+        if not isinstance(event, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+            return super().compose_node(parent, index)
+        self._depth += 1
+        if self._depth > MAX_DEPTH:
+            raise _Refused(f"lists and mappings nested deeper than {MAX_DEPTH} levels",
+                           event.start_mark)
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def _where(mark: Any) -> str:
+    return f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
+
+
+def load_text(text: str, source: str) -> Any:
+    """The one YAML document in `text`, within the bounds above (None when it is empty)."""
+    if len(text) > MAX_BYTES or len(text.encode("utf-8", "surrogatepass")) > MAX_BYTES:
+        raise ScenarioError(source, f"larger than the limit of {MAX_BYTES} bytes (1 MiB)")
+    loader = _BoundedLoader(text)
+    try:
+        return loader.get_single_data()
+    except _Refused as exc:
+        raise ScenarioError(source, f"{exc.reason} (at {_where(exc.mark)})") from None
+    except yaml.YAMLError as exc:
+        problem = getattr(exc, "problem", None) or str(exc)
+        where = _where(getattr(exc, "problem_mark", None))
+        raise ScenarioError(source, f"invalid YAML at {where}: {shorten(problem)}") from None
+    except ValueError as exc:  # a scalar Python cannot hold, e.g. an int of 5000 digits
+        raise ScenarioError(source, f"invalid YAML value: {shorten(str(exc))}") from None
+    finally:
+        loader.dispose()
+
+
+def read_file(path: Path) -> str:
+    """The text of a scenario file; at most MAX_BYTES are read, so a huge file costs nothing."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(str(path), f"cannot read scenario file ({exc.strerror})") from None
+    if len(raw) > MAX_BYTES:
+        raise ScenarioError(str(path), f"larger than the limit of {MAX_BYTES} bytes (1 MiB)")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(str(path), f"not UTF-8 text (byte {exc.start})") from None
