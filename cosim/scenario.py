@@ -1,10 +1,10 @@
 """Scenario files: the pydantic schema, YAML loading and sweep expansion (the `--set` overrides
 are in cosim.dotted, the generated reference in cosim.scenario_docs).
 
-Every section refuses unknown keys (a typo must never be silently ignored) and every number is
-range-checked. Errors are raised as `ScenarioError`, whose message names the dotted key and the
-offending value, so the CLI can print it and exit 2. The YAML itself is read within bounds (size,
-depth, no aliases: cosim.yaml_limits).
+Every section refuses unknown keys (a typo must never be silently ignored), every number is
+range-checked and a boolean is never taken for a number. Errors are raised as `ScenarioError`,
+whose message names the dotted key and the offending value, so the CLI can print it and exit 2.
+The YAML itself is read within bounds (size, depth, no aliases: cosim.yaml_limits).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -33,6 +34,8 @@ from cosim.yaml_limits import load_text, read_file
 from helper.method import Method
 
 SWEEP_SPECIAL_KEYS = ("method", "seed")
+MAX_SUBSTEPS = 1_000_000  # plant sub-steps per episode: more would run for hours, not fail
+MAX_CELLS = 100_000  # sweep cells; counted from the list lengths, before any is built
 MAX_ERROR_LINES = 20  # mistakes listed for one file; the rest are counted
 
 
@@ -52,9 +55,21 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
 
 
-Positive = Annotated[float, Field(gt=0)]
-NonNegative = Annotated[float, Field(ge=0)]
-Point2 = tuple[float, float]
+def _not_bool(value: Any) -> Any:
+    # YAML reads true/false/yes/no as booleans, which pydantic would take as 1 and 0
+    if isinstance(value, bool):
+        raise ValueError("expected a number, not a boolean")
+    return value
+
+
+# numbers read as pydantic reads them (an int for a float, "1e-3", which YAML reads as a
+# string), but no boolean; NO_BOOL goes after Field(...), or the bounds leave the JSON Schema
+NO_BOOL = BeforeValidator(_not_bool)
+Positive = Annotated[float, Field(gt=0), NO_BOOL]
+NonNegative = Annotated[float, Field(ge=0), NO_BOOL]
+PositiveInt = Annotated[int, Field(ge=1), NO_BOOL]
+NonNegativeInt = Annotated[int, Field(ge=0), NO_BOOL]
+Point2 = tuple[Annotated[float, NO_BOOL], Annotated[float, NO_BOOL]]
 
 
 # ---------------------------------------------------------------------------- world
@@ -74,10 +89,10 @@ class StartConfig(_Section):
     crossing_radius_jitter_m: NonNegative = Field(
         0.0, description="crossing: start radius jittered uniformly by +- this"
     )
-    crossing_angle_jitter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+    crossing_angle_jitter: Annotated[float, Field(ge=0.0, le=1.0), NO_BOOL] = Field(
         0.0, description="crossing: fraction of its slot (2 pi / N) a start angle is spread over"
     )
-    crossing_destination_jitter: Annotated[float, Field(ge=0.0, le=1.0)] = Field(
+    crossing_destination_jitter: Annotated[float, Field(ge=0.0, le=1.0), NO_BOOL] = Field(
         0.0, description="crossing: destination angle spread uniformly by +- this x 90 degrees "
         "around the antipodal point (0: antipodal; >0: routes cross off-centre, at places a UAV "
         "cannot predict from its own state)",
@@ -123,9 +138,9 @@ class RewardConfig(_Section):
 
 
 class WorldConfig(_Section):
-    num_uavs: Annotated[int, Field(ge=2, le=4096)] = Field(4, description="N")
+    num_uavs: Annotated[int, Field(ge=2, le=4096), NO_BOOL] = Field(4, description="N")
     area_m: Point2 = Field((1000.0, 1000.0), description="region [0,x] x [0,y] in metres")
-    altitude_m: Annotated[float, Field(ge=1.5, le=300.0)] = Field(
+    altitude_m: Annotated[float, Field(ge=1.5, le=300.0), NO_BOOL] = Field(
         50.0, description="flight altitude of every UAV (UMi-AV valid up to 300 m)"
     )
     destination_m: Point2 = Field(
@@ -167,7 +182,7 @@ class WorldConfig(_Section):
 
 # ---------------------------------------------------------------------------- radio
 class LinkDirection(_Section):
-    power_dbm: Annotated[float, Field(ge=-50.0, le=70.0)] = Field(
+    power_dbm: Annotated[float, Field(ge=-50.0, le=70.0), NO_BOOL] = Field(
         description="transmit power P_T of this direction"
     )
     max_delay_s: Positive = Field(description="T_max: a transfer longer than this is aborted")
@@ -175,12 +190,12 @@ class LinkDirection(_Section):
 
 class RadioConfig(_Section):
     bandwidth_hz: Positive = Field(5e6, description="B, per UAV-helper pair (orthogonal bands)")
-    noise_dbm_per_hz: Annotated[float, Field(ge=-250.0, le=0.0)] = Field(
+    noise_dbm_per_hz: Annotated[float, Field(ge=-250.0, le=0.0), NO_BOOL] = Field(
         -100.0, description="P_N, noise spectral density"
     )
-    carrier_ghz: Annotated[float, Field(ge=0.5, le=100.0)] = Field(2.0, description="f_c")
+    carrier_ghz: Annotated[float, Field(ge=0.5, le=100.0), NO_BOOL] = Field(2.0, description="f_c")
     bs_position_m: Point2 = Field((1000.0, 1000.0), description="helper / base station (x, y)")
-    bs_height_m: Annotated[float, Field(gt=1.0, le=100.0)] = Field(
+    bs_height_m: Annotated[float, Field(gt=1.0, le=100.0), NO_BOOL] = Field(
         10.0, description="BS antenna height h_BS (the TR assumes 10 m)"
     )
     los_model: Literal["probabilistic", "los", "nlos", "expected"] = Field(
@@ -215,32 +230,36 @@ class MessageConfig(_Section):
 
 
 class TrainingConfig(_Section):
-    episodes: Annotated[int, Field(ge=1)] = Field(1000, description="training episodes")
-    n_envs: Annotated[int, Field(ge=1)] = Field(16, description="environments stepped at once")
-    batch_size: Annotated[int, Field(ge=1)] = Field(256, description="SAC minibatch")
-    buffer_size: Annotated[int, Field(ge=1)] = Field(200_000, description="replay capacity")
-    gamma: Annotated[float, Field(gt=0, le=1)] = Field(0.99, description="discount")
-    tau: Annotated[float, Field(gt=0, le=1)] = Field(0.005, description="Polyak rate")
+    episodes: PositiveInt = Field(1000, description="training episodes")
+    n_envs: PositiveInt = Field(16, description="environments stepped at once")
+    batch_size: PositiveInt = Field(256, description="SAC minibatch")
+    buffer_size: PositiveInt = Field(200_000, description="replay capacity")
+    gamma: Annotated[float, Field(gt=0, le=1), NO_BOOL] = Field(0.99, description="discount")
+    tau: Annotated[float, Field(gt=0, le=1), NO_BOOL] = Field(0.005, description="Polyak rate")
     lr: Positive = Field(3e-4, description="Adam learning rate")
-    entropy: float | Literal["auto"] = Field("auto", description="SAC lambda, or auto-tuned")
+    entropy: Annotated[float | Literal["auto"], NO_BOOL] = Field(
+        "auto", description="SAC lambda, or auto-tuned"
+    )
     entropy_init: Positive = Field(1.0, description="initial lambda when entropy is auto")
-    entropy_lr: Positive | None = Field(
+    entropy_lr: Annotated[Positive | None, NO_BOOL] = Field(
         None, description="Adam learning rate of log(lambda) when auto; None = lr"
     )
-    updates_per_step: Annotated[int, Field(ge=1)] = Field(1, description="updates per env step")
-    warmup_steps: Annotated[int, Field(ge=0)] = Field(1000, description="random-action steps")
-    checkpoint_every: Annotated[int, Field(ge=1)] = Field(50, description="episodes per checkpoint")
-    beta: Positive | None = Field(None, description="attention temperature; None = sqrt(63)")
+    updates_per_step: PositiveInt = Field(1, description="updates per env step")
+    warmup_steps: NonNegativeInt = Field(1000, description="random-action steps")
+    checkpoint_every: PositiveInt = Field(50, description="episodes per checkpoint")
+    beta: Annotated[Positive | None, NO_BOOL] = Field(
+        None, description="attention temperature; None = sqrt(63)"
+    )
     share_parameters: bool = Field(
         False,
         description="one set of networks (policy, twin Q, V) for all agents; the paper trains "
         "one per agent. Observations carry no agent index, so exchangeable agents learn from "
         "N times the samples per network",
     )
-    threads: Annotated[int, Field(ge=0, le=1024)] = Field(
+    threads: Annotated[int, Field(ge=0, le=1024), NO_BOOL] = Field(
         0, description="torch threads for training (0: every core this process may use)"
     )
-    validation_episodes: Annotated[int, Field(ge=0)] = Field(
+    validation_episodes: NonNegativeInt = Field(
         0,
         description="deterministic validation episodes at every checkpoint (own seed stream); "
         "the best policy so far is kept as policy_best.pt (0: off)",
@@ -248,7 +267,7 @@ class TrainingConfig(_Section):
 
 
 class EvaluationConfig(_Section):
-    episodes: Annotated[int, Field(ge=1)] = Field(10, description="episodes per run / cell")
+    episodes: PositiveInt = Field(10, description="episodes per run / cell")
 
 
 class Scenario(_Section):
@@ -257,7 +276,7 @@ class Scenario(_Section):
     method: str = Field(
         "isha3", description="none (no communication), vanilla, mhaK or ishaK (e.g. mha3, isha1)"
     )
-    seed: Annotated[int, Field(ge=0)] = Field(0, description="seed of starts, wind, LoS draws")
+    seed: NonNegativeInt = Field(0, description="seed of starts, wind, LoS draws")
     world: WorldConfig = WorldConfig()
     radio: RadioConfig = RadioConfig()
     control: ControlConfig = ControlConfig()
@@ -301,6 +320,14 @@ class Scenario(_Section):
                     f"the crossing circle (radius {sp.crossing_radius_m:g} m + jitter "
                     f"{sp.crossing_radius_jitter_m:g} m) must lie inside world.area_m",
                 )
+        for key, step, what in (
+            ("world.substep_s", w.substep_s, "plant sub-steps"),
+            ("control.min_interval_s", self.control.min_interval_s, "control rounds"),
+            ("control.training_interval_s", self.control.training_interval_s, "control rounds"),
+        ):  # a control round takes one plant sub-step or more
+            if w.horizon_s / step > MAX_SUBSTEPS:
+                raise _keyed(key, step, f"world.horizon_s / {key} = {w.horizon_s / step:.3g} "
+                             f"{what} per episode; at most {MAX_SUBSTEPS} sub-steps are allowed")
         corners = [(x, y) for x in (0.0, w.area_m[0]) for y in (0.0, w.area_m[1])]
         far = max(math.dist(c, r.bs_position_m) for c in corners)
         if far > 4000.0:
@@ -387,6 +414,12 @@ def builtin_path(name: str = "paper") -> Path:
 
 # ---------------------------------------------------------------------------- sweeps
 def _check_sweep(scn: Scenario, source: str) -> None:
+    n = cell_count(scn)
+    if n > MAX_CELLS:  # (a count of 5000 digits cannot be printed as an int)
+        count = str(n) if n < 10**18 else f"about 1e{math.log10(n):.0f}"
+        sizes = shorten(" x ".join(str(len(v)) for v in scn.sweep.values()))
+        raise ScenarioError("sweep", f"{sizes} = {count} cells; at most {MAX_CELLS}",
+                            source=source)
     base = scn.model_dump(mode="json", exclude={"sweep"})
     for key, values in scn.sweep.items():
         if not values:
@@ -422,12 +455,14 @@ def expand(scn: Scenario) -> list[tuple[dict[str, Any], Scenario]]:
     cells = []
     for combo in itertools.product(*(scn.sweep[k] for k in keys)):
         overrides = dict(zip(keys, combo, strict=True))
-        cells.append((overrides, Scenario.model_validate(apply_overrides(base, overrides))))
+        try:  # each value alone was checked; a combination can still conflict
+            cell = Scenario.model_validate(apply_overrides(base, overrides))
+        except ValidationError as err:
+            raise _validation_error(err, f"sweep cell {shorten(str(overrides))}") from None
+        cells.append((overrides, cell))
     return cells
 
 
 def cell_count(scn: Scenario) -> int:
-    n = 1
-    for values in scn.sweep.values():
-        n *= len(values)
-    return n
+    """The number of cells, from the list lengths (no cell is built)."""
+    return math.prod(len(v) for v in scn.sweep.values())

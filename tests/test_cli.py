@@ -158,3 +158,42 @@ def test_run_help_groups_its_options():
     assert out.returncode == 0
     for group in ("single run:", "sweep:", "transport:", "outputs:"):
         assert group in out.stdout
+
+
+# ------------------------------------------------------------------ bad scenario input: one line
+BAD_SCENARIOS = {  # file -> (text, what its one line says)
+    "laughs.yaml": ("a: &a [x, x, x]\nb: [*a, *a, *a]\n", "anchors and aliases"),
+    "deep.yaml": ("name: " + "[" * 500 + "]" * 500 + "\n", "nested deeper than 64 levels"),
+    "empty.yaml": ("# to do\n", "the scenario is empty"),
+    "bool.yaml": ("radio: {downlink: {power_dbm: true, max_delay_s: 0.5}}\n",
+                  "radio.downlink.power_dbm: expected a number, not a boolean"),
+    "substep.yaml": ("world: {substep_s: 1.0e-12}\n", "world.substep_s"),
+    "sweep.yaml": ("sweep: {seed: [" + ", ".join(map(str, range(400))) + "], method: ["
+                   + ", ".join(["isha1"] * 400) + "]}\n", "400 x 400 = 160000 cells"),
+    "long.yaml": ("world: {num_uavs: '" + "9" * 100_000 + "'}\n", "world.num_uavs"),
+}
+
+
+def test_bad_scenario_input_exits_2_with_one_short_line(tmp_path, capsys):
+    from cosim.cli import main
+
+    for name, (text, needle) in BAD_SCENARIOS.items():
+        path = tmp_path / name
+        path.write_text(text)
+        code = main(["validate", str(path)])
+        err = capsys.readouterr().err
+        assert code == 2 and needle in err, (name, err[:500])
+        assert err.count("\n") == 1 and len(err) < 400, (name, err[:500])
+    code = main(["validate", "scenarios/smoke.yaml", "--set", "radio.downlink.power_dbm=true"])
+    err = capsys.readouterr().err
+    assert code == 2 and "radio.downlink.power_dbm: expected a number" in err
+
+
+@pytest.mark.processes
+def test_deep_yaml_is_a_user_error_not_a_recursion_traceback(tmp_path):
+    path = tmp_path / "deep.yaml"
+    path.write_text(BAD_SCENARIOS["deep.yaml"][0])
+    out = cosim("validate", str(path))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.startswith("cosim validate: error: ") and "64 levels" in out.stderr
+

@@ -104,6 +104,9 @@ def test_hash_ignores_sweep_and_tracks_values():
 LAUGHS = "lol: &a0 [lol]\n" + "".join(
     f"l{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]\n" for i in range(1, 8)
 )  # 9^7 strings once the aliases are expanded
+BIG_SWEEP = ("sweep:\n  seed: [" + ", ".join(map(str, range(1000))) + "]\n"
+             "  radio.downlink.power_dbm: [" + ", ".join(["30"] * 100) + "]\n"
+             "  method: [" + ", ".join(["isha1"] * 100) + "]\n")
 
 
 @pytest.mark.parametrize(
@@ -115,6 +118,16 @@ LAUGHS = "lol: &a0 [lol]\n" + "".join(
         ("", "the scenario is empty"),
         ("# nothing yet\n", "the scenario is empty"),
         ("null\n", "the scenario is empty"),
+        ("radio: {downlink: {power_dbm: true, max_delay_s: 0.5}}",
+         "radio.downlink.power_dbm: expected a number, not a boolean (got True)"),
+        ("world: {area_m: [yes, 100]}", "world.area_m.0: expected a number, not a boolean"),
+        ("training: {entropy: false}", "training.entropy: expected a number, not a boolean"),
+        ("world: {substep_s: 1.0e-12}",
+         "world.substep_s: world.horizon_s / world.substep_s = 2e+14 plant sub-steps per "
+         "episode; at most 1000000 sub-steps are allowed (got 1e-12)"),
+        ("control: {training_interval_s: 1.0e-9}", "control.training_interval_s: world.horizon_s"),
+        ("sweep: {world.substep_s: [0.1, 1.0e-12]}", "sweep.world.substep_s[1]"),
+        (BIG_SWEEP, "sweep: 1000 x 100 x 100 = 10000000 cells; at most 100000"),
     ],
 )
 def test_bad_input_is_refused_in_one_short_message(yaml_text, needle):
@@ -145,6 +158,33 @@ def test_a_large_file_is_refused_unread(tmp_path):
     assert S.load(path).name == "unnamed"
 
 
+def test_no_number_takes_a_boolean():
+    schema = json_schema()
+
+    def number_keys(node, path=""):
+        for name, prop in node.get("properties", {}).items():
+            if "$ref" in prop:
+                ref = prop["$ref"].split("/")[-1]
+                yield from number_keys(schema["$defs"][ref], f"{path}{name}.")
+            elif prop.get("type") in ("number", "integer") or any(
+                    p.get("type") in ("number", "integer") for p in prop.get("anyOf", ())):
+                yield f"{path}{name}"
+
+    keys = list(number_keys(schema))
+    assert len(keys) > 40 and "training.entropy" in keys and "training.beta" in keys
+    for key in keys:
+        with pytest.raises(S.ScenarioError) as info:
+            S.from_dict(apply_overrides({}, {key: True}), "x.yaml")
+        assert f"{key}: expected a number, not a boolean (got True)" in str(info.value)
+    with pytest.raises(S.ScenarioError, match="radio.downlink.power_dbm: expected a number"):
+        S.load(ROOT / "scenarios" / "smoke.yaml", ["radio.downlink.power_dbm=true"])
+    # but an int for a float, and 2e-1 (which YAML reads as a string) are numbers as before
+    scn = S.from_dict(S.parse_yaml("radio: {bandwidth_hz: 5000000}\ncontrol: {min_interval_s: "
+                                   "2e-1}\nworld: {substep_s: 1e-2}"))
+    assert scn.radio.bandwidth_hz == 5e6 and scn.control.min_interval_s == 0.2
+    assert scn.world.substep_s == 0.01
+
+
 def test_errors_quote_at_most_a_short_excerpt():
     from cosim.errors import UserError
 
@@ -161,4 +201,12 @@ def test_errors_quote_at_most_a_short_excerpt():
     with pytest.raises(S.ScenarioError) as info:  # a tag the safe loader refuses, quoted short
         S.parse_yaml("name: !<tag:" + "t" * 100_000 + "> x", "x.yaml")
     assert len(str(info.value)) < 300
+
+
+def test_a_conflicting_sweep_cell_is_a_scenario_error():
+    # each swept value is valid alone; 2 UAVs with isha3 is not
+    scn = S.from_dict({"method": "isha1",
+                       "sweep": {"world.num_uavs": [2, 4], "method": ["isha1", "isha3"]}})
+    with pytest.raises(S.ScenarioError, match="ISHA needs K <= num_uavs - 1 = 1"):
+        S.expand(scn)
 
