@@ -20,6 +20,7 @@ from rich.table import Table
 
 from cosim import scenario as scn_mod
 from cosim import scenario_docs
+from cosim.dotted import refuse_swept
 from cosim.errors import UserError
 from helper.method import Method
 
@@ -34,6 +35,7 @@ def _load_scenario(path: str | None, overrides: list[str] | None = None) -> scn_
 # ---------------------------------------------------------------------------- validate
 def cmd_validate(args) -> int:
     scn = _load_scenario(args.scenario, args.set)
+    refuse_swept(args.set, scn.sweep)  # as cosim run does: the sweep would replace the value
     console = Console()
     w, r = scn.world, scn.radio
     table = Table(title=f"scenario {scn.name!r} ({args.scenario})", show_header=False)
@@ -242,6 +244,7 @@ def cmd_run(args) -> int:
     if args.out is None:
         args.out = str(Path("results") / f"{scn.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     if scn.sweep and not args.no_sweep:
+        refuse_swept(args.set, scn.sweep)  # every cell would replace the value
         return _run_sweep(args, scn, source)
     for dest in ("only", "resume"):
         if getattr(args, dest):
@@ -320,7 +323,8 @@ def _add_run_parser(sub) -> None:
     p.add_argument("--episodes", type=int, default=None, metavar="K",
                    help="episodes (default: evaluation.episodes)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a dotted key (repeatable), e.g. --set method=isha1")
+                   help="override a dotted key (repeatable), e.g. --set method=isha1; a key "
+                        "the sweep block sets is refused (use --only KEY=VALUE or --no-sweep)")
     p.add_argument("--policy", default=None, metavar="PATH",
                    help="policy file (default: the shipped policy of the scenario's method)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -409,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
-        help="override a dotted key (repeatable), e.g. --set radio.downlink.power_dbm=30",
+        help="override a dotted key (repeatable), e.g. --set radio.downlink.power_dbm=30; a "
+             "key the sweep block sets is refused (cosim run: --only KEY=VALUE or --no-sweep)",
     )
     p.set_defaults(func=cmd_validate)
 

@@ -1,9 +1,11 @@
 """Dotted scenario keys: `KEY=VALUE` assignments (`--set`, `--only`, sweep cells) applied to the
-nested dict of a scenario file before it is validated."""
+nested dict of a scenario file before it is validated, and the rule that `--set` may not set a
+key the sweep block sets."""
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterable
 from typing import Any
 
 import yaml
@@ -52,3 +54,17 @@ def apply_overrides(data: dict, assignments: list[str] | dict[str, Any]) -> dict
     for key, value in items:
         set_dotted(out, key, value)
     return out
+
+
+def refuse_swept(assignments: list[str], swept: Iterable[str]) -> None:
+    """Refuse a `--set` of a key that the sweep block also sets (or a section around it): every
+    cell would replace the value, so it would silently change nothing."""
+    for text in assignments:
+        key, _ = parse_assignment(text)
+        for other in swept:
+            if key == other or key.startswith(other + ".") or other.startswith(key + "."):
+                only = text.strip() if key == other else f"{other}=VALUE"
+                raise ScenarioError(
+                    f"--set {key}", f"sweep.{other} also sets this key, so every cell would "
+                    f"replace the value: run only the cells that have it (--only {only}) or the "
+                    "base configuration with it (--no-sweep)")

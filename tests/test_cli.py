@@ -197,3 +197,21 @@ def test_deep_yaml_is_a_user_error_not_a_recursion_traceback(tmp_path):
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.startswith("cosim validate: error: ") and "64 levels" in out.stderr
 
+
+def test_set_of_a_swept_key_is_refused_before_any_work(tmp_path, capsys):
+    from cosim.cli import main
+
+    out = tmp_path / "x"
+    for argv in (["validate", "scenarios/smoke.yaml"],
+                 ["run", "scenarios/smoke.yaml", "--out", str(out), "--quiet",
+                  "--policy", str(tmp_path / "none.pt")]):
+        code = main([*argv, "--set", "radio.downlink.power_dbm=33"])
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert "--set radio.downlink.power_dbm: sweep.radio.downlink.power_dbm" in err
+        assert "--only radio.downlink.power_dbm=33" in err and "--no-sweep" in err
+    assert not out.exists()
+    for command in ("run", "validate"):  # the rule is in --help
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        assert "--only KEY=VALUE or --no-sweep" in " ".join(capsys.readouterr().out.split())

@@ -210,3 +210,16 @@ def test_a_conflicting_sweep_cell_is_a_scenario_error():
     with pytest.raises(S.ScenarioError, match="ISHA needs K <= num_uavs - 1 = 1"):
         S.expand(scn)
 
+
+def test_set_may_not_set_a_swept_key():
+    from cosim.dotted import refuse_swept
+
+    swept = {"radio.downlink.power_dbm": [10, 30], "method": ["isha1", "mha3"]}
+    for text, only in (("radio.downlink.power_dbm=33", "--only radio.downlink.power_dbm=33"),
+                       ("method=vanilla", "--only method=vanilla"),
+                       ("radio.downlink={power_dbm: 3}", "--only radio.downlink.power_dbm=VALUE")):
+        with pytest.raises(S.ScenarioError) as info:
+            refuse_swept([text], swept)
+        assert str(info.value).startswith(f"--set {text.split('=')[0]}: sweep.")
+        assert only in str(info.value) and "--no-sweep" in str(info.value)
+    refuse_swept(["radio.uplink.power_dbm=33", "sweep.method=[none]", "seed=4"], swept)
