@@ -3,6 +3,7 @@ policies) and real MCAP files; no mocks. Test links: FixedRateChannel and a per-
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -316,21 +317,24 @@ def test_garbage_on_every_key_is_dropped_counted_and_traced(tmp_path):
     assert res.summary == clean.summary
     assert [r["interval_s"] for r in res.rounds_log] == [r["interval_s"]
                                                          for r in clean.rounds_log]
-    assert sum(res.drops.values()) == total
+    # the orchestrator's own drops and the nodes' reports of what reached them
+    assert sum(res.drops.values()) + sum(res.node_drops.values()) == total
     by_key = {}
     for d in res.drop_log:
         by_key[d["key"]] = by_key.get(d["key"], 0) + 1
     assert by_key == {k: len(v) for k, v in plan.items()}
-    reasons = set(res.drops)
-    assert {"magic", "truncated", "version", "shape", "nan", "report", "key"} <= reasons
+    assert {"magic", "truncated", "shape", "report", "key"} <= set(res.drops)
+    assert {"magic", "truncated", "version", "nan"} <= set(res.node_drops)
     assert len(read_trace(tmp_path / "t.mcap", "/drops")["/drops"]) == total
 
 
 @pytest.mark.zenoh
 def test_well_formed_lies_change_no_metric(tmp_path):
     """An authenticated peer publishes well-formed lies between two rounds: a far-future
-    uplink on the helper's input, a far-future observation to agent 1, and UAV 0's uplink on
-    UAV 1's key. Each is dropped or costs nothing, and the episode flies as the clean run."""
+    uplink on the helper's input, a far-future observation to agent 1, UAV 0's uplink on
+    UAV 1's key, and drop reports in a node's name. Each is dropped or costs nothing, and the
+    episode flies as the clean run; a report that could not be the node's is the
+    orchestrator's drop `report`, a plausible one is counted apart as the node's word."""
     scn = _scn(method="isha1")
     pol = _policy("isha1")
     with Runtime(scn, pol, options=RuntimeOptions(transport="direct")) as rt:
@@ -347,7 +351,20 @@ def test_well_formed_lies_change_no_metric(tmp_path):
             keys.ul_rx(1): wire.encode(np.ones(63, np.float32), kind=K.UPLINK, sender=0,
                                        receiver=H, round=3, t_sim_s=0.0),
         }
-        attacker, on_round = _publish_at_round(rt, {k: [f] for k, f in lies.items()})
+        plan = {k: [f] for k, f in lies.items()}
+
+        def report(**fields):
+            rep = {"node": "uav2", "key": keys.dl_rx(2), "reason": "crc", "bytes": 51,
+                   "round": 3, **fields}
+            return json.dumps(rep).encode()
+        plan[keys.drop_tx("uav2")] = [
+            report(),  # possible: counted as the node's (unverifiable) word
+            report(node="uav0"),  # in another node's name
+            report(key=keys.dl_rx(0)),  # a key uav2 does not listen on
+            report(reason="meteor"),  # no such reason
+            report(bytes=10**9),  # larger than any frame
+        ]
+        attacker, on_round = _publish_at_round(rt, plan)
 
         try:
             res = rt.run_episode(0, max_rounds=8, on_round=on_round)
@@ -356,7 +373,11 @@ def test_well_formed_lies_change_no_metric(tmp_path):
     assert res.summary == clean.summary
     assert [r["interval_s"] for r in res.rounds_log] == [r["interval_s"]
                                                          for r in clean.rounds_log]
-    assert {"early", "address"} <= set(res.drops), res.drops
+    assert {"early", "address"} <= set(res.node_drops), res.node_drops
+    # the orchestrator's own: the four impossible reports, and agent 1's uplink for the
+    # far-future round it was lured into (not the round in progress)
+    assert res.drops.get("report") == 4 and set(res.drops) <= {"report", "late"}, res.drops
+    assert res.node_drops.get("crc") == 1, res.node_drops
     assert res.lost == clean.lost
 
 

@@ -28,6 +28,11 @@ __all__ = ["Inbox", "inbox_routes", "expectations", "uav_name", "helper_name"]
 _NAN = float("nan")
 _MISSES_BEFORE_UNRESPONSIVE = 3
 CATEGORIES = ("ul", "dl", "act", "att")
+# what a node may give as the reason of a drop (docs/wire-format.md): the wire's rejections
+# and the nodes' own rules
+NODE_DROP_REASONS = frozenset({
+    "magic", "version", "truncated", "oversized", "field", "flags", "kind", "dtype", "ndim",
+    "shape", "scale", "range", "nan", "crc", "late", "early", "address", "channel"})
 
 
 def uav_name(slot) -> str:
@@ -70,12 +75,14 @@ class Inbox:
     def __init__(self, bus: Bus, routes: dict, expect: dict, n: int,
                  clock: Callable[[], float], trace=None, options=None):
         self.bus, self.routes, self.expect, self.n = bus, routes, expect, n
+        self.keys: Keys = bus.keys
         self.clock, self.trace, self.options = clock, trace, options
         self.round = -1
         # per category: {slot: (message, bytes, measured crossing, reported crossing)}
         self.buffers: dict[str, dict] = {c: {} for c in CATEGORIES}
         self.misses: dict[str, int] = {}  # waits in a row a live node did not answer
-        self.drops: dict[str, int] = {}  # reason -> count
+        self.drops: dict[str, int] = {}  # reason -> count, seen by the orchestrator itself
+        self.node_drops: dict[str, int] = {}  # reason -> count, as the nodes report them
         self.drop_log: list[dict] = []
         self.transit: list[float] = []  # one-way zenoh crossings measured
 
@@ -92,7 +99,8 @@ class Inbox:
 
     # ------------------------------------------------------------------ drops
     def drop(self, key: str, reason: str, nbytes: int, node: str = "emulator") -> None:
-        self.drops[reason] = self.drops.get(reason, 0) + 1
+        counts = self.drops if node == "emulator" else self.node_drops
+        counts[reason] = counts.get(reason, 0) + 1
         rec = {"t_s": self.clock(), "key": key, "reason": reason, "bytes": int(nbytes),
                "node": node}
         self.drop_log.append(rec)
@@ -100,16 +108,31 @@ class Inbox:
             self.trace.drop(rec)
 
     def _report(self, item: Sample, node: str) -> None:
-        """A node's drop report: counted as the node's drop."""
+        """A node's drop report, counted apart (``node_drops``): the orchestrator cannot check
+        that the frame it names came, so a peer holding the run's credentials could forge
+        one. It must at least be possible: the node's own name, a key that node listens on,
+        a known reason and a frame size within the wire's bound; else it is the
+        orchestrator's own drop ``report``."""
         try:
             rep = json.loads(item.payload)
-            reason = str(rep["reason"])
-            nbytes = int(rep.get("bytes", 0))
-            key = str(rep.get("key", ""))
-        except Exception:  # noqa: BLE001
+            reason, nbytes, key = str(rep["reason"]), int(rep["bytes"]), str(rep["key"])
+            ok = (rep["node"] == node and reason in NODE_DROP_REASONS
+                  and 0 <= nbytes <= wire.FIXED_HEADER_SIZE + 2 * wire.MAX_NDIM + wire.MAX_PAYLOAD_BYTES
+                  and self._listens(node, key))
+        except Exception:  # noqa: BLE001 - anything malformed is this one drop
+            ok = False
+        if not ok:
             self.drop(item.key, "report", len(item.payload))
             return
         self.drop(key, reason, nbytes, node=node)
+
+    def _listens(self, node: str, key: str) -> bool:
+        """Whether ``node`` subscribes to ``key`` (docs/wire-format.md, key table)."""
+        keys = self.keys
+        if node == "helper":
+            return key == keys.helper_ctl or key.startswith(keys.ul_rx("*")[:-1])
+        n = node[3:]
+        return n.isdigit() and key in (keys.agent_ctl(int(n)), keys.dl_rx(int(n)))
 
     # ------------------------------------------------------------------ filing
     def dispatch(self, item: Sample) -> None:

@@ -78,11 +78,14 @@ class EpisodeResult:
     records: list[dict]  # /link records
     rounds_log: list[dict]  # /round records
     lost: dict[str, int]  # messages that never came: ul, dl, act, att
-    drops: dict[str, int]  # reason -> count (emulator and node reports)
-    drop_log: list[dict]
+    drops: dict[str, int]  # reason -> count, seen by the orchestrator itself
+    drop_log: list[dict]  # every drop, the orchestrator's and the nodes' ("node" says whose)
     transit_s: list[float]  # one-way zenoh crossings measured this episode
     stage_wall_s: dict[str, float] = field(default_factory=dict)  # wall time per round stage
     interrupted: bool = False
+    # reason -> count, as the nodes reported them: unverifiable (a peer that holds the run's
+    # credentials could forge reports), so kept apart from ``drops``
+    node_drops: dict[str, int] = field(default_factory=dict)
 
     @property
     def energy_ul_j(self) -> float:

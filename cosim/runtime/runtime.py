@@ -297,4 +297,5 @@ class Runtime:
             energy_j=ep.link.energy_j, records=ep.records, rounds_log=ep.rounds_log,
             lost=dict(ep.lost), drops=dict(inbox.drops), drop_log=list(inbox.drop_log),
             transit_s=list(inbox.transit), stage_wall_s=dict(ep.stage_wall_s),
+            node_drops=dict(inbox.node_drops),
         )
