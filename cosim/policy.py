@@ -22,21 +22,62 @@ from agents.spaces import OBS_DIM
 from cosim.atomic import write_bytes_atomic
 from cosim.errors import UserError
 from helper import HelperBank
+from helper.method import Method
 
 FORMAT = "uav-cosim-policy/1"
 _ACTOR_PREFIX = "policy."  # SACAgents.policy: the actor's encoder and head
 _HELPER_ACTOR_PREFIX = "fns.policy."  # HelperBank.fns["policy"]: the actor's message module
 
 
-def _load_subset(module: torch.nn.Module, state: dict[str, Any], prefix: str, source: str) -> None:
-    """Load an execution-only subset: every key under ``prefix`` must be there, no other."""
-    expected = {k for k in module.state_dict() if k.startswith(prefix)}
-    got = set(state)
-    if got != expected:
-        missing, extra = sorted(expected - got), sorted(got - expected)
-        raise UserError(source, f"execution-only policy does not match the model "
-                                f"(missing {missing[:3]}, unexpected {extra[:3]})")
-    module.load_state_dict(state, strict=False)
+_HEADER_INTS = ("num_uavs", "obs_dim", "act_dim", "embed_dim", "hidden")
+_REQUIRED = ("method", *_HEADER_INTS, "agents", "helper")
+
+
+def _check_header(state: Any, source: str) -> None:
+    """The plain fields of a policy file, checked before any network is built from them: a
+    file is user input, and a list, a missing key or a string size must be one clear error."""
+    if not isinstance(state, dict):
+        raise UserError(source, f"holds a {type(state).__name__}, not a {FORMAT} policy (a dict)")
+    if state.get("format") != FORMAT:
+        raise UserError(source, f"not a {FORMAT} policy file (format {state.get('format')!r})")
+    missing = [k for k in _REQUIRED if k not in state]
+    if missing:
+        raise UserError(source, f"the policy file lacks {', '.join(missing)}")
+    method = state["method"]
+    if not (isinstance(method, str) and Method.is_name(method)):
+        raise UserError(source, "method must be none, vanilla, mhaK or ishaK", method)
+    for key in _HEADER_INTS:
+        value = state[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise UserError(source, f"{key} must be an integer >= 1", value)
+    problem = Method.parse(method).agents_problem(state["num_uavs"])
+    if problem is not None:
+        raise UserError(source, f"method {method}: {problem}")
+    for key in ("agents", "helper", "helper_options", "meta"):
+        if key in state and not isinstance(state[key], dict):
+            raise UserError(source, f"{key} must be a dict, the file holds a "
+                                    f"{type(state[key]).__name__}")
+
+
+def _check_weights(module: torch.nn.Module, state: dict[str, Any], prefix: str, source: str,
+                   part: str, method: str) -> None:
+    """``state`` must hold exactly the tensors of ``module`` under ``prefix``, each of the
+    module's shape; a method relabelled in a file shows here as weights of the wrong shape."""
+    expected = {k: v.shape for k, v in module.state_dict().items() if k.startswith(prefix)}
+    missing, extra = sorted(set(expected) - set(state)), sorted(set(state) - set(expected), key=str)
+    if missing or extra:
+        what = "execution-only policy" if prefix else "policy"
+        raise UserError(source, f"{what} does not match a {method} model (missing "
+                                f"{missing[:3]}, unexpected {extra[:3]})")
+    for key, shape in expected.items():
+        value = state[key]
+        if not isinstance(value, torch.Tensor):
+            raise UserError(source, f"{part} weight {key} is a {type(value).__name__}, not a "
+                                    "tensor")
+        if value.shape != shape:
+            raise UserError(source, f"{part} weight {key} has shape {list(value.shape)}; "
+                                    f"method {method} with the file's sizes needs "
+                                    f"{list(shape)} (the file's header does not fit its weights)")
 
 
 @dataclass
@@ -118,24 +159,25 @@ class Policy:
 
     @classmethod
     def from_state(cls, state: dict[str, Any], source: str = "<state>") -> Policy:
-        if state.get("format") != FORMAT:
-            found = state.get("format")
-            raise UserError(source, f"not a {FORMAT} policy file (format {found!r})")
-        method, n = state["method"], int(state["num_uavs"])
-        options = dict(state.get("helper_options", {}))
-        helper = HelperBank(method, n, int(state["embed_dim"]), **options)
-        agents = SACAgents(
-            n, helper.message_dim, int(state["obs_dim"]), int(state["act_dim"]),
-            int(state["embed_dim"]), int(state["hidden"]),
-            shared=bool(state.get("share_parameters", False)),
-        )
-        meta = dict(state.get("meta", {}))
-        if meta.get("execution_only"):
-            _load_subset(agents, state["agents"], _ACTOR_PREFIX, source)
-            _load_subset(helper, state["helper"], _HELPER_ACTOR_PREFIX, source)
-        else:
-            agents.load_state_dict(state["agents"])
-            helper.load_state_dict(state["helper"])
+        """The policy ``state`` describes; every malformed content is a :class:`UserError`
+        whose key is ``source``."""
+        _check_header(state, source)
+        method, n = state["method"], state["num_uavs"]
+        options = dict(state.get("helper_options") or {})
+        try:
+            helper = HelperBank(method, n, state["embed_dim"], **options)
+        except (TypeError, ValueError) as exc:  # the helper package checks its own options
+            raise UserError(source, f"helper_options {options} do not build a {method} helper "
+                                    f"({exc})") from None
+        agents = SACAgents(n, helper.message_dim, state["obs_dim"], state["act_dim"],
+                           state["embed_dim"], state["hidden"],
+                           shared=bool(state.get("share_parameters", False)))
+        meta = dict(state.get("meta") or {})
+        partial = bool(meta.get("execution_only"))
+        for module, part, prefix in ((agents, "agents", _ACTOR_PREFIX),
+                                     (helper, "helper", _HELPER_ACTOR_PREFIX)):
+            _check_weights(module, state[part], prefix if partial else "", source, part, method)
+            module.load_state_dict(state[part], strict=not partial)
         return cls(method, agents, helper, options, meta)
 
     def save(self, path: str | Path, execution_only: bool = False) -> None:
@@ -145,14 +187,17 @@ class Policy:
         write_bytes_atomic(Path(path), buf.getvalue())
 
     @classmethod
-    def load(cls, path: str | Path) -> Policy:
+    def load(cls, path: str | Path, option: str | None = None) -> Policy:
+        """The policy in the file ``path``; its errors name ``option`` (e.g. ``--policy``)
+        before the path when given."""
+        source = f"{option} {path}" if option else str(path)
         try:
             state = torch.load(Path(path), map_location="cpu", weights_only=True)
         except FileNotFoundError:
-            raise UserError(str(path), "no such policy file") from None
+            raise UserError(source, "no such policy file") from None
         except Exception as exc:  # a corrupt or foreign file: say which one
-            raise UserError(str(path), f"cannot load policy ({exc})") from None
-        return cls.from_state(state, str(path))
+            raise UserError(source, f"cannot load policy ({exc})") from None
+        return cls.from_state(state, source)
 
 
 DEFAULT_SCENARIO = "paper"

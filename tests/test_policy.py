@@ -41,3 +41,42 @@ def test_bad_files_are_clear_errors(tmp_path):
         Policy.load(tmp_path / "other.pt")
     with pytest.raises(ValueError, match="no shipped policy for 'mha7'"):
         load_shipped("mha7")
+
+
+def _malformed(state):
+    """Ways a policy file's contents go wrong, each with what its one error line must say."""
+    def edit(**changes):
+        return {**state, **changes}
+
+    wrong_shape = {**state["agents"], "policy.encoder.layers.0.weight": torch.zeros(3, 3)}
+    no_embed = {k: v for k, v in state.items() if k != "embed_dim"}
+    return {
+        "list": ([1, 2, 3], "holds a list, not a uav-cosim-policy/1 policy"),
+        "missing key": (no_embed, "lacks embed_dim"),
+        "size as text": (edit(num_uavs="three"), "num_uavs must be an integer >= 1"),
+        "no method": (edit(method="isha"), "method must be none, vanilla, mhaK or ishaK"),
+        "K too large": (edit(method="mha5"), "method mha5"),
+        "agents a list": (edit(agents=[1]), "agents must be a dict"),
+        "bad option": (edit(helper_options={"colour": 1}), "helper_options"),
+        "wrong shape": (edit(agents=wrong_shape), "policy.encoder.layers.0.weight has shape "
+                                                  "[3, 3]"),
+        # the file says mha3, its weights are isha1's: the heads read a message of another size
+        "relabelled": (edit(method="mha3"), "method mha3 with the file's sizes needs"),
+        "not a tensor": (edit(agents={**state["agents"], "policy.head.layers.0.bias": [0.0]}),
+                         "is a list, not a tensor"),
+    }
+
+
+@pytest.mark.parametrize("execution_only", [True, False])
+def test_malformed_contents_are_one_user_error_naming_option_and_file(tmp_path, execution_only):
+    from cosim.errors import UserError
+
+    state = Policy.fresh("isha1", 3, seed=0).to_state(execution_only=execution_only)
+    for case, (contents, needle) in _malformed(state).items():
+        path = tmp_path / f"{case.replace(' ', '_')}.pt"
+        torch.save(contents, path)
+        with pytest.raises(UserError) as err:
+            Policy.load(path, "--policy")
+        text = str(err.value)
+        assert text.startswith(f"--policy {path}: ") and needle in text, (case, text)
+        assert "\n" not in text, case

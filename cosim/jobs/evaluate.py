@@ -225,7 +225,8 @@ def evaluate(
     """Evaluate the shipped policy of ``method`` for ``scn`` (or the file ``policy_path``):
     the summary with intervals; with ``compare`` (an ablation), also ``paired``: the paired
     differences of this run to that one over the same starts."""
-    policy = load_shipped(method, scn.name) if policy_path is None else Policy.load(policy_path)
+    policy = (load_shipped(method, scn.name) if policy_path is None else
+              Policy.load(policy_path, "--policy"))
     if policy.method != method:
         raise UserError("--method", f"the policy file holds a {policy.method!r} policy",
                         method)
