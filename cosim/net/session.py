@@ -26,7 +26,6 @@ left open keeps the process from exiting.
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import math
 import queue
@@ -39,6 +38,7 @@ from typing import Any, NamedTuple
 
 import zenoh
 
+from cosim.net.endpoints import is_loopback
 from cosim.net.keys import Keys
 
 __all__ = [
@@ -63,29 +63,9 @@ __all__ = [
 ]
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
-_LOOPBACK_NAMES = {"localhost", "localhost.localdomain"}
 
 
 # --------------------------------------------------------------------------- sessions
-
-
-def _endpoint_host(endpoint: str) -> str:
-    # "tcp/127.0.0.1:7447", "tcp/[::1]:0", "tcp/localhost:7447#iface=lo" ...
-    addr = endpoint.split("/", 1)[1] if "/" in endpoint else endpoint
-    addr = addr.split("?", 1)[0].split("#", 1)[0]
-    if addr.startswith("["):
-        return addr[1 : addr.index("]")]
-    return addr.rsplit(":", 1)[0]
-
-
-def _is_loopback(endpoint: str) -> bool:
-    host = _endpoint_host(endpoint)
-    if host.lower() in _LOOPBACK_NAMES:
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def _as_list(endpoints) -> list[str]:
@@ -134,7 +114,7 @@ def session_config(
     elif listen is None and not connect_l:
         listen_l = [DEFAULT_LISTEN]
     if not allow_remote:
-        bad = [e for e in listen_l + connect_l if not _is_loopback(e)]
+        bad = [e for e in listen_l + connect_l if not is_loopback(e)]
         if bad:
             raise ValueError(f"non-loopback endpoints {bad} (pass allow_remote=True)")
     if adminspace is None:
