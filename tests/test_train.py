@@ -199,3 +199,36 @@ def test_cli_evaluate_json_and_user_errors(smoke_run, tmp_path, capsys):
         err = capsys.readouterr().err
         assert code == 2, (args, err)
         assert needle in err and "Traceback" not in err, (args, err)
+
+
+def test_sigterm_stops_training_cleanly_like_ctrl_c(tmp_path):
+    import os
+    import signal
+
+    from cosim.jobs.exits import Terminated, exit_status
+
+    class Killed(Exception):  # what SIGTERM would do here without a handler of training's own
+        pass
+
+    def outside(signum, frame):
+        raise Killed
+
+    before = signal.signal(signal.SIGTERM, outside)  # never let the default end pytest
+    try:
+        tr = Trainer(_scn(), "isha1", tmp_path, seed=0, threads=1)
+        steps = {"n": 0}
+
+        def terminate_mid_episode(t):
+            steps["n"] += 1
+            if steps["n"] == 10:  # still in the warm-up: no updates to wait for
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        tr.on_step = terminate_mid_episode
+        with pytest.raises(Terminated) as stop:
+            tr.run(16, progress=False)
+        assert exit_status(stop.value) == 143 and steps["n"] == 10  # at the end of that step
+        assert signal.getsignal(signal.SIGTERM) is outside  # the handler before is back
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    saved = torch.load(tmp_path / CHECKPOINT, weights_only=True)
+    assert saved["env_steps"] == tr.env_steps  # saved at the stop, not at a periodic checkpoint

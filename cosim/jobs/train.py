@@ -15,8 +15,9 @@ Outputs in DIR:
 * ``checkpoint.pt`` -- everything needed to continue exactly: networks, optimizer state,
   lambda, replay buffer, every generator's state, the world state, the episode counter and the
   per-episode log. Plain data only (``torch.load(weights_only=True)``), written atomically
-  every ``training.checkpoint_every`` episodes, at the end, and on Ctrl-C (the first Ctrl-C
-  stops at the end of the current env step, saves and exits; a second one aborts at once).
+  every ``training.checkpoint_every`` episodes, at the end, and on Ctrl-C or SIGTERM (the
+  first stops at the end of the current env step, saves and exits; a second one aborts at
+  once).
   ``--resume`` continues from it; the result is the same as an uninterrupted run (same
   thread count, same machine). The replay buffer is saved in full (its filled part), which
   makes checkpoints of a paper-scale run tens of MB.
@@ -70,6 +71,7 @@ from cosim.jobs.checkpoint import (  # noqa: F401  (re-exported: the training fi
     plot_curves,
     training_hash,
 )
+from cosim.jobs.exits import stop_exception
 from cosim.jobs.progress import TrainingProgress
 from cosim.plant.world import World
 from cosim.policy import Policy
@@ -198,13 +200,16 @@ class Trainer:
         self.validation: list[dict[str, Any]] = []  # one row per validated checkpoint
         self.best: dict[str, Any] | None = None  # the best validated checkpoint so far
         self._stop = False
+        self._stop_signal: int | None = None  # the signal that asked for the stop, if one did
         self.stopped_by = "episodes"  # or "time budget"
         self.on_step: Callable[[Trainer], None] | None = None  # test hook, after every env step
 
     # ------------------------------------------------------------------ control
-    def request_stop(self) -> None:
-        """Stop at the end of the current env step (checkpoint, then KeyboardInterrupt)."""
+    def request_stop(self, signum: int | None = None) -> None:
+        """Stop at the end of the current env step (checkpoint, then KeyboardInterrupt, or
+        :class:`~cosim.jobs.exits.Terminated` for ``signum`` SIGTERM)."""
         self._stop = True
+        self._stop_signal = signum
 
     @property
     def updates(self) -> int:
@@ -288,7 +293,7 @@ class Trainer:
             raise UserError("--episodes", "must be >= 1", episodes)
         every = int(self.scn.training.checkpoint_every)
         display = TrainingProgress(self, episodes, progress)
-        old_handler = _install_sigint(self)
+        old_handlers = _install_stop_handlers(self)
         t_last = time.perf_counter()
         try:
             with display:
@@ -309,7 +314,7 @@ class Trainer:
                         if self.episode // every > before // every:
                             self.save()
                     if self._stop:
-                        raise KeyboardInterrupt
+                        raise stop_exception(self._stop_signal)
                     if time_budget_s is not None and self.wall_s >= time_budget_s:
                         self.stopped_by = "time budget"
                         break
@@ -321,7 +326,7 @@ class Trainer:
                 self.save(validate=False)
             raise
         finally:
-            _restore_sigint(old_handler)
+            _restore_handlers(old_handlers)
         return self.summary()
 
     def summary(self) -> dict[str, Any]:
@@ -363,11 +368,14 @@ class Trainer:
 
 
 class _HardAbort(KeyboardInterrupt):
-    """A second Ctrl-C: abort now, without a checkpoint."""
+    """A second Ctrl-C (or SIGTERM): abort now, without a checkpoint."""
 
 
-def _install_sigint(trainer: Trainer) -> Any:
-    """First Ctrl-C: stop cleanly at the end of the env step; second: the default."""
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _install_stop_handlers(trainer: Trainer) -> dict[int, Any] | None:
+    """First Ctrl-C or SIGTERM: stop cleanly at the end of the env step; second: abort."""
     import threading
 
     if threading.current_thread() is not threading.main_thread():
@@ -376,15 +384,15 @@ def _install_sigint(trainer: Trainer) -> Any:
     def handler(signum: int, frame: Any) -> None:
         if trainer._stop:
             raise _HardAbort
-        trainer.request_stop()
+        trainer.request_stop(signum)
 
-    return signal.signal(signal.SIGINT, handler)
+    return {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
 
 
-def _restore_sigint(old: Any) -> None:
-    if old is not None:
-        with contextlib.suppress(ValueError):
-            signal.signal(signal.SIGINT, old)
+def _restore_handlers(old: dict[int, Any] | None) -> None:
+    for sig, handler in (old or {}).items():
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(sig, handler)
 
 
 # ---------------------------------------------------------------------------- entry point
@@ -405,15 +413,17 @@ def train(
     if time_budget_min is not None and not time_budget_min > 0:
         raise UserError("--time-budget", "must be > 0 minutes", time_budget_min)
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise UserError("--out", "is a file, not a folder", str(out))
+    total = int(scn.training.episodes if episodes is None else episodes)
+    if total < 1:
+        raise UserError("--episodes", "must be >= 1", total)
     trainer = Trainer(scn, method, out, seed=seed, threads=threads)
     if resume:
         trainer.resume()
     elif (out / CHECKPOINT).exists():
         raise UserError("--out", "already holds a checkpoint; pass --resume to continue it or "
                                  "choose another directory", str(out))
-    total = int(scn.training.episodes if episodes is None else episodes)
-    if total < 1:
-        raise UserError("--episodes", "must be >= 1", total)
     trainer.write_manifest(command if command is not None else command_line(), resume)
     budget = None if time_budget_min is None else 60.0 * float(time_budget_min)
     return trainer.run(total, progress=progress, time_budget_s=budget)
