@@ -18,8 +18,8 @@ from typing import Any
 
 from cosim.provenance import command_line, git_revision, versions
 
-__all__ = ["EPISODE_SEED_RULE", "file_sha256", "run_manifest", "sweep_manifest",
-           "training_manifest"]
+__all__ = ["ABSENT", "EPISODE_SEED_RULE", "differences", "file_sha256", "run_manifest",
+           "sweep_configuration", "sweep_manifest", "training_manifest"]
 
 EPISODE_SEED_RULE = "numpy SeedSequence([scenario.seed, episode]).generate_state(1)"
 
@@ -60,9 +60,12 @@ def run_manifest(scn, *, source: str, policy, policy_path: Path, episodes: int,
 
 def sweep_manifest(scn, cells: list[dict[str, Any]], *, failed: dict[str, str],
                    options: dict[str, Any], backend: str, jobs: int,
-                   command: list[str] | None, wall_s: float) -> dict[str, Any]:
-    """A sweep: its cells (id, overrides, finished) and the options every cell ran with."""
+                   command: list[str] | None, wall_s: float,
+                   interrupted: bool = False) -> dict[str, Any]:
+    """A sweep: its cells (id, overrides, finished) and the options every cell ran with;
+    ``interrupted`` while it runs and when it was stopped before its end."""
     return {
+        "tool": "uav-cosim sweep",
         "kind": "sweep",
         "scenario": _scenario(scn, with_sweep=True),
         "scenario_hash": scn.short_hash(),
@@ -75,7 +78,42 @@ def sweep_manifest(scn, cells: list[dict[str, Any]], *, failed: dict[str, str],
         "versions": versions(),
         "git": git_revision(),
         "wall_s": wall_s,
+        "interrupted": interrupted,
     }
+
+
+# the options of a sweep that change what its cells compute (not: where the scenario came
+# from, the command line)
+_CELL_OPTIONS = ("episodes", "policy", "policy_dir", "trace", "runtime")
+
+
+def sweep_configuration(scenario: dict[str, Any], options: dict[str, Any]) -> dict[str, Any]:
+    """What every cell of a sweep is made of, as plain data to compare: the scenario (with
+    its sweep block, as a manifest stores it) and the cells' options (episodes resolved)."""
+    opts = {k: options.get(k) for k in _CELL_OPTIONS}
+    if opts["episodes"] is None:
+        opts["episodes"] = (scenario.get("evaluation") or {}).get("episodes")
+    return {"scenario": scenario, "options": opts}
+
+
+class _Absent:
+    def __repr__(self) -> str:
+        return "absent"
+
+
+ABSENT = _Absent()  # a key one side of :func:`differences` does not have
+
+
+def differences(then: Any, now: Any, key: str = "") -> list[tuple[str, Any, Any]]:
+    """(dotted key, value then, value now) for every leaf that differs between two trees of
+    plain data; a key only one side has is :data:`ABSENT` on the other."""
+    if isinstance(then, dict) and isinstance(now, dict):
+        found = []
+        for k in [*then, *(k for k in now if k not in then)]:
+            found += differences(then.get(k, ABSENT), now.get(k, ABSENT),
+                                 f"{key}.{k}" if key else str(k))
+        return found
+    return [] if then == now else [(key, then, now)]
 
 
 def training_manifest(path: Path, scn, *, method: str, seed: int, training_hash: str,

@@ -41,7 +41,8 @@ from cosim.policy import Policy, load_shipped, shipped_path
 from cosim.runtime import EpisodeResult, Runtime, RuntimeOptions
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
 
-__all__ = ["RuntimeOptions", "run_scenario", "episode_row", "write_outputs"]
+__all__ = ["RuntimeOptions", "run_scenario", "episode_row", "write_outputs", "load_policy",
+           "check_policy"]
 
 EPISODE_COLUMNS = (
     "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "scenario_seed", "seed",
@@ -148,12 +149,20 @@ def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict) 
     write_text_atomic(out / "report.md", _report(scn, rows, manifest))
 
 
-def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
+def load_policy(scn, path: str | None, option: str = "--policy") -> tuple[Policy, Path]:
+    """The policy that flies ``scn``: the file ``path`` (its errors name ``option``), else the
+    shipped one of the scenario's method; a :class:`UserError` when it cannot fly ``scn``."""
     if path is None:
         policy = load_shipped(scn.method, scn.name)  # UserError naming `method` if none
         ppath = shipped_path(scn.method, scn.name)
     else:
-        policy, ppath = Policy.load(path), Path(path)
+        policy, ppath = Policy.load(path, option), Path(path)
+    check_policy(scn, policy, ppath)
+    return policy, ppath
+
+
+def check_policy(scn, policy: Policy, ppath: Path) -> None:
+    """A :class:`UserError` unless ``policy`` (from the file ``ppath``) can fly ``scn``."""
     if policy.method != scn.method:
         raise UserError("method", f"the policy {ppath.name} is for {policy.method!r}, the "
                         f"scenario says {scn.method!r}; pass --set method={policy.method}",
@@ -161,22 +170,23 @@ def _load_policy(scn, path: str | None) -> tuple[Policy, Path]:
     misfit = policy.misfit(scn.world.num_uavs, scn.world.obs_dim, f"policy {ppath.name}")
     if misfit is not None:
         raise misfit
-    return policy, ppath
 
 
 def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: str | None = None,
                  options: RuntimeOptions | None = None, trace: bool = True,
                  command: list[str] | None = None, progress: bool = True,
-                 source: str = "", on_round=None, force: bool = False) -> list[EpisodeResult]:
+                 source: str = "", on_round=None, force: bool = False,
+                 policy_option: str = "--policy") -> list[EpisodeResult]:
     """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``.
 
     ``on_round(RoundInfo)`` is called after every round (after the progress bar). A
     ``KeyboardInterrupt`` (Ctrl-C) finishes the trace in flight, writes the outputs of the
     completed episodes and is re-raised. ``out`` must be new or empty; ``force`` replaces an
-    earlier uav-cosim output there (see cosim.jobs.outdir)."""
-    policy, ppath = _load_policy(scn, policy_path)
+    earlier uav-cosim output there (see cosim.jobs.outdir). ``policy_option``: the option
+    that named ``policy_path``, for its errors."""
+    policy, ppath = load_policy(scn, policy_path, policy_option)
     options = options or RuntimeOptions()
-    episodes = int(episodes or scn.evaluation.episodes)
+    episodes = int(scn.evaluation.episodes if episodes is None else episodes)
     if episodes < 1:
         raise UserError("--episodes", "must be >= 1", episodes)
     out = claim_output_folder(out, force=force)

@@ -5,8 +5,10 @@ Every cell runs exactly like a single-configuration `cosim run` (see `cosim.jobs
 in a private temporary folder and returns them as bytes, so the driver needs no shared
 filesystem; the driver then places them atomically in `DIR/cells/<cell id>/` (a folder rename).
 A cell folder either is complete or does not exist: `--resume` skips the complete ones, and an
-interrupted sweep loses no finished cell. `results.parquet` (one row per episode, every swept
-key as a column) and `manifest.json` are written at the end.
+interrupted sweep loses no finished cell. `manifest.json` is written first (what the folder is
+made from: `--resume` continues only the same configuration) and again at the end, with
+`results.parquet` (one row per episode, every swept key as a column); a worker that dies fails
+its own cell only (see `cosim.jobs.workers`).
 """
 
 from __future__ import annotations
@@ -14,15 +16,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import queue
 import shutil
 import tempfile
 import time
 import traceback
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +31,9 @@ from cosim import scenario as scn_mod
 from cosim.atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
 from cosim.dotted import parse_assignment
 from cosim.errors import UserError
-from cosim.jobs.manifest import sweep_manifest
+from cosim.jobs.manifest import ABSENT, differences, sweep_configuration, sweep_manifest
 from cosim.jobs.outdir import claim_output_folder
+from cosim.jobs.workers import LocalWorkers
 
 CELL_MARKER = "cell.json"
 
@@ -126,7 +126,8 @@ def run_cell_payload(payload: dict[str, Any], progress: Any = None) -> dict[str,
         }
         return {"cell_id": cell_id, "ok": True, "files": files, "wall_s": time.time() - started}
     except Exception as exc:  # a failing cell is reported, the others go on
-        return {"cell_id": cell_id, "ok": False, "error": f"{type(exc).__name__}: {exc}",
+        error = f"{type(exc).__name__}: {exc}".splitlines()[0]  # the one line the CLI prints
+        return {"cell_id": cell_id, "ok": False, "error": error,
                 "traceback": traceback.format_exc(), "wall_s": time.time() - started}
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -149,6 +150,7 @@ def _store_cell(out: Path, cell: Cell, result: dict[str, Any]) -> None:
         if final.exists():  # an unfinished leftover (no marker): replace it
             shutil.rmtree(final)
         os.replace(tmp, final)
+        (out / "failures" / f"{cell.cell_id}.txt").unlink(missing_ok=True)  # an earlier try's
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -159,25 +161,6 @@ def is_finished(out: Path, cell: Cell) -> bool:
 
 
 # ---------------------------------------------------------------------------- backends
-class _LocalBackend:
-    def __init__(self, jobs: int):
-        ctx = get_context("spawn")  # torch and zenoh threads do not survive fork
-        self.pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
-        self.manager = ctx.Manager()
-        self.progress = self.manager.Queue()
-
-    def submit(self, payload):
-        return self.pool.submit(run_cell_payload, payload, self.progress)
-
-    def wait_any(self, pending, timeout_s):
-        done, _ = wait(pending, timeout=timeout_s, return_when=FIRST_COMPLETED)
-        return [(f, f.result()) for f in done]
-
-    def close(self, cancel: bool = False):
-        self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
-        self.manager.shutdown()
-
-
 class _RayBackend:
     def __init__(self, jobs: int, address: str | None):
         try:
@@ -200,7 +183,22 @@ class _RayBackend:
 
     def wait_any(self, pending, timeout_s):
         done, _ = self.ray.wait(list(pending), num_returns=1, timeout=timeout_s)
-        return [(ref, self.ray.get(ref)) for ref in done]
+        return [(ref, self._result(ref, pending[ref])) for ref in done]
+
+    def _result(self, ref, cell_id: str) -> dict[str, Any]:
+        try:
+            return self.ray.get(ref)
+        except self.ray.exceptions.RayError as exc:  # a crashed worker fails its cell alone
+            return {"cell_id": cell_id, "ok": False, "traceback": str(exc), "wall_s": 0.0,
+                    "error": f"its Ray task failed ({type(exc).__name__})"}
+
+    def poll_progress(self) -> list[str]:
+        out = []
+        while True:
+            try:
+                out.append(self.progress.get(block=False))
+            except Exception:  # Ray's queue raises its own Empty
+                return out
 
     def close(self, cancel: bool = False):
         self.progress.shutdown()
@@ -237,29 +235,101 @@ def run_sweep(
 
     `options` (plain data) go to every cell: `episodes`, `policy` (one file) or `policy_dir`
     (`<method>.pt` per method; default: the shipped policies), `trace`, `runtime` (the
-    `RuntimeOptions` fields), `source`, `command`."""
+    `RuntimeOptions` fields), `source`, `command`. `resume` continues only a sweep made
+    with the same configuration. Ctrl-C or SIGTERM keeps the finished cells (combined, in the
+    manifest, marked interrupted) for `resume`."""
     out = Path(out)
     cells = plan(scn, only, no_sweep)
+    if options.get("episodes") is not None and options["episodes"] < 1:  # not once per cell
+        raise UserError("--episodes", "must be >= 1", options["episodes"])
+    if options.get("policy"):
+        _check_policy_file(options["policy"], cells)
     claim_output_folder(out, sweep=True, resume=resume, force=force)
+    if resume:
+        _refuse_other_configuration(out, scn, options, cells)
     todo = [c for c in cells if not is_finished(out, c)]
     skipped = [c.cell_id for c in cells if c not in todo]
     episodes_per_cell = options.get("episodes") or scn.evaluation.episodes
     failed: dict[str, str] = {}
     ran: list[str] = []
     t0 = time.time()
+    jobs = max(1, min(jobs, len(todo)))
+
+    def write_manifest(interrupted: bool) -> None:
+        cell_list = [{"cell_id": c.cell_id, "overrides": c.overrides,
+                      "finished": is_finished(out, c)} for c in cells]
+        write_json_atomic(out / "manifest.json", sweep_manifest(
+            scn, cell_list, failed=failed, options=options, backend=backend, jobs=jobs,
+            command=command, wall_s=time.time() - t0, interrupted=interrupted))
+
+    write_manifest(interrupted=True)  # what the folder is made from, from the start: --resume
     if progress is not None:
         progress("start", cells=len(cells), todo=len(todo), episodes=len(todo) * episodes_per_cell)
-    if todo:
-        jobs = max(1, min(jobs, len(todo)))
-        be = _RayBackend(jobs, address) if backend == "ray" else _LocalBackend(jobs)
-        _run_cells(be, out, todo, options, progress, ran, failed)
-    results_path = combine(out, cells)
-    cell_list = [{"cell_id": c.cell_id, "overrides": c.overrides,
-                  "finished": is_finished(out, c)} for c in cells]
-    write_json_atomic(out / "manifest.json", sweep_manifest(
-        scn, cell_list, failed=failed, options=options, backend=backend, jobs=jobs,
-        command=command, wall_s=time.time() - t0))
+    interrupted = True
+    try:
+        if todo:
+            be = (_RayBackend(jobs, address) if backend == "ray" else
+                  LocalWorkers(jobs, run_cell_payload))
+            _run_cells(be, out, todo, options, progress, ran, failed)
+        interrupted = False
+    finally:  # also on Ctrl-C / SIGTERM: the finished cells are combined and listed
+        results_path = combine(out, cells)
+        write_manifest(interrupted)
     return SweepOutcome(cells, ran, skipped, failed, results_path, time.time() - t0)
+
+
+def _check_policy_file(path: str, cells: list[Cell]) -> None:
+    """One `--policy` file for every cell: a bad file or one that cannot fly a cell is refused
+    here, once, instead of failing every cell in its worker."""
+    from cosim.jobs.run import check_policy  # torch only when a file is given
+    from cosim.policy import Policy
+
+    policy = Policy.load(path, "--policy")
+    for c in cells:
+        check_policy(c.scenario, policy, Path(path))
+
+
+# what the flags that set the cells' options are called, for --resume's refusal
+_OPTION_FLAGS = {"episodes": "--episodes", "policy": "--policy", "policy_dir": "--policy-dir",
+                 "trace": "--no-trace", "runtime.transport": "--transport"}
+
+
+def _refuse_other_configuration(out: Path, scn: scn_mod.Scenario, options: dict[str, Any],
+                                cells: list[Cell]) -> None:
+    """`--resume` into `out` only with the configuration it was made with, else a UserError
+    naming the dotted keys that differ (finished cells of another configuration would be mixed
+    silently into results.parquet). Each finished cell's own manifest is asked first (it says
+    what the cell really ran), then the sweep's manifest (the cells' options too)."""
+    diffs = []
+    for c in cells:
+        try:
+            made = json.loads((out / "cells" / c.cell_id / "manifest.json").read_text())
+        except (OSError, ValueError):  # not finished (or not a cell): nothing of it is reused
+            continue
+        if isinstance(made, dict) and isinstance(made.get("scenario"), dict):
+            diffs += differences(made["scenario"],
+                                 c.scenario.model_dump(mode="json", exclude={"sweep"}))
+    try:
+        old = json.loads((out / "manifest.json").read_text())
+        then = sweep_configuration(old["scenario"], old.get("options") or {})
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        then = None  # a sweep stopped before manifests were written first: its cells said it
+    if then is not None:
+        now = sweep_configuration(scn.model_dump(mode="json"), options)
+        for k, a, b in differences(then, now):
+            k = k.removeprefix("scenario.")
+            diffs.append((_OPTION_FLAGS.get(k.removeprefix("options."), k), a, b))
+    diffs = list({k: (k, a, b) for k, a, b in reversed(diffs)}.values())[::-1]  # each key once
+    if diffs:
+        keys = ", ".join(f"{k} ({_show(a)} then, {_show(b)} now)" for k, a, b in diffs[:6])
+        more = f" and {len(diffs) - 6} more" if len(diffs) > 6 else ""
+        raise UserError("--resume", f"{out} was made with another configuration: {keys}{more}; "
+                                    "rerun without --resume into a new folder, or with --force "
+                                    "to replace this one")
+
+
+def _show(value: Any) -> str:
+    return json.dumps(value, default=str) if value is not ABSENT else "absent"
 
 
 def _run_cells(be, out: Path, todo: list[Cell], options: dict[str, Any],
@@ -288,22 +358,12 @@ def _run_cells(be, out: Path, todo: list[Cell], options: dict[str, Any],
                 if progress is not None:
                     progress("cell", cell_id=cell.cell_id, ok=result["ok"],
                              error=result.get("error"))
-            _drain_progress(be.progress, progress)
+            for cell_id in be.poll_progress():
+                if progress is not None:
+                    progress("episode", cell_id=cell_id)
         cancel = False
     finally:
         be.close(cancel=cancel)
-
-
-def _drain_progress(q, progress) -> None:
-    while True:
-        try:
-            cell_id = q.get(block=False)
-        except (queue.Empty, EOFError, OSError):
-            return
-        except Exception:  # Ray's queue raises its own Empty
-            return
-        if progress is not None:
-            progress("episode", cell_id=cell_id)
 
 
 def _write_failure(out: Path, cell: Cell, result: dict[str, Any]) -> None:
