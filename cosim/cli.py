@@ -3,7 +3,9 @@ of `cosim.jobs` (nothing imports this module).
 
 Errors a user can fix (bad scenario keys, bad values, unknown methods, options that conflict)
 are `cosim.errors.UserError`s: `cosim <command>: error: <key>: <message> (got <value>)`, exit
-code 2, no traceback. Any other exception is a bug and shows its traceback (exit code 1).
+code 2, no traceback; an OSError (read-only folder, full disk) is one line naming the path, exit
+code 1. Any other exception is a bug and shows its traceback (exit code 1). Ctrl-C and SIGTERM
+stop cleanly (exit codes 130, 143).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from cosim import scenario as scn_mod
 from cosim import scenario_docs
 from cosim.dotted import refuse_swept
 from cosim.errors import UserError
+from cosim.jobs.exits import exit_status, os_error_line, sigterm_as_interrupt, stop_line
+from cosim.net.endpoints import endpoint_problem
 from helper.method import Method
 
 EXIT_USAGE = 2
@@ -91,16 +95,7 @@ def cmd_table(args) -> int:
     from cosim.jobs import table
 
     methods = args.methods or table.DEFAULT_METHODS
-    if args.num_uavs < 2:
-        raise UserError("--num-uavs", "must be >= 2", args.num_uavs)
-    for name in methods:
-        try:
-            problem = Method.parse(name).agents_problem(args.num_uavs)
-        except ValueError:
-            raise UserError("--methods", "must be none, vanilla, mhaK or ishaK (e.g. mha3)",
-                            name) from None
-        if problem is not None:
-            raise UserError("--methods", problem)
+    table.check_options(methods, args.num_uavs)
     rows = table.table1(methods, args.num_uavs)
     if args.json:
         print(json.dumps(rows))
@@ -221,6 +216,10 @@ def _refuse_conflicts(args) -> None:
             if getattr(args, dest):
                 raise UserError(_flag(dest), "needs --transport zenoh: --transport direct "
                                              "calls the nodes without zenoh")
+    for dest in ("listen", "listen_insecure"):
+        for endpoint in getattr(args, dest):
+            if (problem := endpoint_problem(endpoint)) is not None:
+                raise UserError(_flag(dest), problem, endpoint)
     if args.listen and args.listen_insecure:
         raise UserError("--listen", "cannot be combined with --listen-insecure (one hub: either "
                                     "every session shows the run's credentials or none does)")
@@ -300,9 +299,11 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
 
         md = build_report(args.out)
         print(f"cosim run: report -> {md} (and {md.with_suffix('.html').name})")
+    for cell_id, error in outcome.failed.items():
+        print(f"cosim run: cell {cell_id} failed: {error}", file=sys.stderr)
     if outcome.failed:
-        print(f"cosim run: {len(outcome.failed)} cell(s) failed; see {args.out}/failures/",
-              file=sys.stderr)
+        print(f"cosim run: {len(outcome.failed)} cell(s) failed; see {args.out}/failures/; "
+              "--resume reruns them", file=sys.stderr)
         return 1
     return 0
 
@@ -444,15 +445,22 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return int(args.func(args) or 0)
+        with sigterm_as_interrupt():  # SIGTERM takes Ctrl-C's clean way out
+            return int(args.func(args) or 0)
     except UserError as exc:  # anything else is a bug: its traceback is wanted
         if os.environ.get("COSIM_DEBUG"):
             raise
         print(f"cosim {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("cosim: interrupted", file=sys.stderr)
-        return 130
+    except OSError as exc:  # the system said no (a read-only folder, a full disk): not a bug
+        if os.environ.get("COSIM_DEBUG"):
+            raise
+        print(f"cosim {args.command}: error: {os_error_line(exc, getattr(args, 'out', None))}",
+              file=sys.stderr)
+        return 1
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: what finished was written
+        print(f"cosim: {stop_line(exc, getattr(args, 'out', None))}", file=sys.stderr)
+        return exit_status(exc)
 
 
 if __name__ == "__main__":

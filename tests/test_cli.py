@@ -215,3 +215,128 @@ def test_set_of_a_swept_key_is_refused_before_any_work(tmp_path, capsys):
         with pytest.raises(SystemExit):
             main([command, "--help"])
         assert "--only KEY=VALUE or --no-sweep" in " ".join(capsys.readouterr().out.split())
+
+
+# ------------------------------------------------------ bad options and outputs: one line
+def _one_line(capsys, command: str) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith(f"cosim {command}: error: ") and err.count("\n") == 1, err
+    return err
+
+
+BAD_ENDPOINTS = {"foo": "must be <protocol>/<host>:<port>", "tcp/127.0.0.1": "has no port",
+                 "tcp/127.0.0.1:99999": "port '99999'", "bogus/127.0.0.1:7447": "'bogus'",
+                 "tcp/no-such-host.invalid:7447": "does not resolve"}
+
+
+def test_run_refuses_malformed_listen_endpoints_before_any_work(tmp_path, capsys):
+    from cosim.cli import main
+
+    out = tmp_path / "x"
+    for flag in ("--listen", "--listen-insecure"):
+        for endpoint, needle in BAD_ENDPOINTS.items():
+            code = main(["run", "scenarios/smoke.yaml", "--no-sweep", "--out", str(out), flag,
+                         endpoint])
+            err = _one_line(capsys, "run")
+            assert code == 2 and f"{flag}: " in err and needle in err, (flag, endpoint, err)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "scenarios/smoke.yaml", "--no-sweep"],  # 0 used to mean "the scenario's default"
+    ["run", "scenarios/smoke.yaml"],  # a sweep: refused once, not once per cell
+    ["evaluate", "scenarios/smoke.yaml"],
+    ["train", "scenarios/smoke.yaml"],
+])
+def test_episodes_below_one_are_refused(tmp_path, capsys, argv):
+    from cosim.cli import main
+
+    command = argv[0]
+    extra = {"run": ["--out", str(tmp_path / "x"), "--quiet"], "evaluate": [],
+             "train": ["--out", str(tmp_path / "x")]}[command]
+    for episodes in ("0", "-3"):
+        code = main([*argv, *extra, "--episodes", episodes])
+        err = _one_line(capsys, command)
+        assert code == 2 and f"--episodes: must be >= 1 (got {episodes})" in err, err
+    assert not (tmp_path / "x" / "cells").exists()
+
+
+def test_train_out_that_is_a_file_is_one_line(tmp_path, capsys):
+    from cosim.cli import main
+
+    (tmp_path / "f").write_text("mine\n")
+    code = main(["train", "scenarios/smoke.yaml", "--out", str(tmp_path / "f"), "--episodes", "1"])
+    assert code == 2 and "--out: is a file, not a folder" in _one_line(capsys, "train")
+    assert (tmp_path / "f").read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "scenarios/smoke.yaml", "--no-sweep", "--episodes", "1", "--quiet"],
+    ["run", "scenarios/smoke.yaml", "--episodes", "1", "--quiet"],
+    ["train", "scenarios/smoke.yaml", "--episodes", "1"],
+])
+def test_out_where_nothing_can_be_written_is_one_line_exit_1(tmp_path, capsys, argv):
+    import os
+
+    from cosim.cli import main
+
+    (tmp_path / "file").write_text("")
+    code = main([*argv, "--out", str(tmp_path / "file" / "sub")])  # a file in the path: ENOTDIR
+    err = _one_line(capsys, argv[0])
+    assert code == 1 and f"{tmp_path / 'file' / 'sub'}: Not a directory (ENOTDIR)" in err, err
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o555)
+    if os.access(locked, os.W_OK):  # root writes anyway
+        return
+    code = main([*argv, "--out", str(locked / "out")])
+    err = _one_line(capsys, argv[0])
+    assert code == 1 and f"{locked / 'out'}: Permission denied (EACCES)" in err, err
+
+
+def test_a_full_disk_is_one_line_naming_the_output_folder(tmp_path, capsys, monkeypatch):
+    import errno
+    import os
+
+    from cosim.cli import main
+    from cosim.jobs import train
+
+    def full(*args, **kwargs):  # what a write() on a full disk raises: no file name
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(train, "train", full)
+    code = main(["train", "scenarios/smoke.yaml", "--out", str(tmp_path / "t")])
+    err = _one_line(capsys, "train")
+    assert code == 1 and f"writing to --out {tmp_path / 't'}: No space left on device (ENOSPC)" \
+        in err, err
+
+
+def test_malformed_policy_is_one_line_naming_policy_and_file(tmp_path, capsys):
+    import torch
+
+    from cosim.cli import main
+
+    bad = tmp_path / "bad.pt"
+    torch.save(["not", "a", "policy"], bad)
+    for argv in (["evaluate", "scenarios/smoke.yaml", "--episodes", "1"],
+                 ["run", "scenarios/smoke.yaml", "--no-sweep", "--out", str(tmp_path / "r")],
+                 ["run", "scenarios/smoke.yaml", "--only", "method=isha1", "--out",
+                  str(tmp_path / "s")]):
+        code = main([*argv, "--policy", str(bad)])
+        err = _one_line(capsys, argv[0])
+        assert code == 2 and f"--policy {bad}: holds a list" in err, (argv, err)
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+def test_malformed_policy_as_a_user_meets_it(tmp_path):
+    import torch
+
+    from cosim.policy import Policy
+
+    state = Policy.fresh("isha1", 3).to_state(execution_only=True)
+    torch.save({**state, "method": "mha3"}, tmp_path / "relabelled.pt")
+    out = cosim("evaluate", "scenarios/smoke.yaml", "--method", "mha3", "--episodes", "1",
+                "--policy", str(tmp_path / "relabelled.pt"))
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert out.stderr.startswith(f"cosim evaluate: error: --policy {tmp_path / 'relabelled.pt'}")

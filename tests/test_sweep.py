@@ -127,3 +127,152 @@ def test_cli_sweep_bad_keys_exit_2_and_full_run(tmp_path, smoke_policies):
                   "--no-trace", "--resume")
     assert again.returncode == 0, again.stderr
     assert "4 cell(s): 2 ran, 2 already finished" in again.stdout
+
+
+# ------------------------------------------------------------------ resume only what it was made of
+def _finished_folder(out, scn, opts):
+    """A sweep folder whose every cell is finished, as run_sweep leaves one (no episodes)."""
+    import json
+
+    from cosim.atomic import write_json_atomic
+    from cosim.jobs.manifest import sweep_manifest
+    from cosim.jobs.sweep import CELL_MARKER
+
+    cells = plan(scn)
+    for c in cells:
+        folder = out / "cells" / c.cell_id
+        folder.mkdir(parents=True)
+        (folder / CELL_MARKER).write_text("{}")
+        (folder / "manifest.json").write_text(json.dumps(
+            {"scenario": c.scenario.model_dump(mode="json", exclude={"sweep"})}))
+    listed = [{"cell_id": c.cell_id, "overrides": c.overrides, "finished": True} for c in cells]
+    write_json_atomic(out / "manifest.json", sweep_manifest(
+        scn, listed, failed={}, options=opts, backend="local", jobs=1, command=None, wall_s=0.0))
+
+
+def test_resume_refuses_another_configuration_naming_the_keys(tmp_path, smoke_scenario,
+                                                              smoke_policies):
+    out, opts = tmp_path / "sw", options(smoke_policies)
+    _finished_folder(out, smoke_scenario(), opts)
+    same = run_sweep(smoke_scenario(), out, options=opts, resume=True)
+    assert len(same.skipped) == 4 and not same.ran and not same.failed
+    with pytest.raises(UserError, match=r"world\.horizon_s \(4\.0 then, 5\.0 now\)"):
+        run_sweep(smoke_scenario(**{"world.horizon_s": 5.0}), out, options=opts, resume=True)
+    with pytest.raises(UserError, match=r"--episodes \(1 then, 3 now\)"):
+        run_sweep(smoke_scenario(), out, options={**opts, "episodes": 3}, resume=True)
+    with pytest.raises(UserError, match=r"sweep\.method \(\[.*\] then, \[\"isha1\"\] now\)"):
+        run_sweep(smoke_scenario(**{"sweep.method": ["isha1"]}), out, options=opts, resume=True)
+    # without the sweep's manifest (a sweep stopped before it was written), its cells tell
+    (out / "manifest.json").unlink()
+    with pytest.raises(UserError, match=r"--resume: .* radio\.uplink\.power_dbm \(30\.0 then"):
+        run_sweep(smoke_scenario(**{"radio.uplink.power_dbm": 25.0}), out, options=opts,
+                  resume=True)
+
+
+# ------------------------------------------------------------------ dead workers, dead drivers
+@pytest.mark.processes
+@pytest.mark.slow
+def test_a_killed_worker_fails_its_own_cell_only(tmp_path, smoke_policies, smoke_scenario,
+                                                  monkeypatch):
+    import multiprocessing
+    import os
+    import signal
+    import tempfile
+
+    scratch = tmp_path / "tmp"  # where the sweep's temporary folders go
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    victim = {}
+
+    def kill_the_worker_mid_cell(ev, **kw):
+        if ev == "episode" and not victim:  # its cell has a second episode to go
+            victim["cell"] = kw["cell_id"]
+            (worker,) = multiprocessing.active_children()  # jobs=1: the one worker
+            os.kill(worker.pid, signal.SIGKILL)
+
+    scn, opts = smoke_scenario(), options(smoke_policies, episodes=2)
+    out = run_sweep(scn, tmp_path / "sw", options=opts, jobs=1, only=["method=isha1"],
+                    progress=kill_the_worker_mid_cell)
+    assert out.failed == {victim["cell"]: "its worker process died (killed by SIGKILL)"}
+    assert len(out.ran) == 1 and victim["cell"] not in out.ran  # a new worker ran the next cell
+    assert set(pd.read_parquet(out.results_path)["cell_id"]) == set(out.ran)
+    assert (tmp_path / "sw" / "failures" / f"{victim['cell']}.txt").exists()
+    assert not list(scratch.iterdir())  # what the killed worker left in its temporary folder too
+    again = run_sweep(scn, tmp_path / "sw", options=opts, jobs=1, only=["method=isha1"],
+                      resume=True)
+    assert again.ran == [victim["cell"]] and again.skipped == out.ran and not again.failed
+    assert not (tmp_path / "sw" / "failures" / f"{victim['cell']}.txt").exists()
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for proc in Path("/proc").iterdir():
+        try:
+            stat = (proc / "stat").read_text()
+        except (OSError, ValueError):
+            continue
+        if proc.name.isdigit() and int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            found.append(int(proc.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _threads(pid: int) -> int:
+    try:
+        status = (Path("/proc") / str(pid) / "status").read_text()
+    except OSError:
+        return 0
+    return int(status.split("Threads:")[1].split()[0])
+
+
+def _until(condition, timeout_s: float):
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not (value := condition()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return value
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table in /proc")
+@pytest.mark.parametrize("signum", ["SIGTERM", "SIGKILL"])
+def test_workers_do_not_outlive_their_driver(tmp_path, smoke_policies, signum):
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    out, scratch = tmp_path / "sw", tmp_path / "tmp"
+    scratch.mkdir()
+    driver = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "scenarios/smoke.yaml", "--out", str(out),
+         "--jobs", "1", "--episodes", "20", "--policy-dir", str(smoke_policies), "--only",
+         "method=isha1", "--set", "world.horizon_s=4", "--no-trace", "--quiet"],
+        cwd=ROOT, stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(scratch)})
+    children: list[int] = []
+    try:
+        # the resource tracker, then the worker: wait until the worker is flying its cell (the
+        # runtime's threads are up)
+        children = _until(lambda: len(_children(driver.pid)) >= 2 and _children(driver.pid), 60)
+        assert _until(lambda: max(map(_threads, children)) > 10, 60)
+        driver.send_signal(getattr(signal, signum))
+        code = driver.wait(30)
+        assert children and _until(lambda: not any(map(_alive, children)), 20), children
+        assert _until(lambda: not list(scratch.iterdir()), 10), list(scratch.rglob("*"))
+    finally:
+        for pid in [driver.pid, *children]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    if signum == "SIGTERM":  # like Ctrl-C: a clean stop, the folder kept for --resume
+        err = driver.stderr.read()
+        assert code == 143 and "Traceback" not in err and "stopped by SIGTERM" in err, err
+        assert json.loads((out / "manifest.json").read_text())["interrupted"] is True

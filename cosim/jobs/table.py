@@ -26,6 +26,7 @@ import torch
 import helper
 from agents.networks import SACAgents
 from agents.spaces import EMBED_DIM, FLOAT_BITS
+from cosim.errors import UserError
 from helper.method import Method
 
 DEFAULT_METHODS: tuple[str, ...] = ("vanilla", "mha3", "isha3", "isha1")
@@ -99,6 +100,20 @@ def _build(method: str, num_uavs: int) -> tuple[int, int, int]:
             f"{bank.message_dim}"
         )
     return msg_dim, agents.param_count_per_agent()["total"], int(bank.param_count())
+
+
+def check_options(methods, num_uavs: int) -> None:
+    """``cosim table``'s ``--methods`` and ``--num-uavs``, as UserErrors naming the option."""
+    if num_uavs < 2:
+        raise UserError("--num-uavs", "must be >= 2", num_uavs)
+    for name in methods:
+        try:
+            problem = Method.parse(name).agents_problem(num_uavs)
+        except ValueError:
+            raise UserError("--methods", "must be none, vanilla, mhaK or ishaK (e.g. mha3)",
+                            name) from None
+        if problem is not None:
+            raise UserError("--methods", problem)
 
 
 def table1(
