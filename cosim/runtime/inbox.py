@@ -33,6 +33,7 @@ CATEGORIES = ("ul", "dl", "act", "att")
 NODE_DROP_REASONS = frozenset({
     "magic", "version", "truncated", "oversized", "field", "flags", "kind", "dtype", "ndim",
     "shape", "scale", "range", "nan", "crc", "late", "early", "address", "channel"})
+_MAX_FRAME_BYTES = wire.FIXED_HEADER_SIZE + 2 * wire.MAX_NDIM + wire.MAX_PAYLOAD_BYTES
 
 
 def uav_name(slot) -> str:
@@ -117,7 +118,7 @@ class Inbox:
             rep = json.loads(item.payload)
             reason, nbytes, key = str(rep["reason"]), int(rep["bytes"]), str(rep["key"])
             ok = (rep["node"] == node and reason in NODE_DROP_REASONS
-                  and 0 <= nbytes <= wire.FIXED_HEADER_SIZE + 2 * wire.MAX_NDIM + wire.MAX_PAYLOAD_BYTES
+                  and 0 <= nbytes <= _MAX_FRAME_BYTES
                   and self._listens(node, key))
         except Exception:  # noqa: BLE001 - anything malformed is this one drop
             ok = False
