@@ -49,7 +49,7 @@ EPISODE_COLUMNS = (
     "travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",
     "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction", "stale_dl_fraction",
     "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype", "ablation", "transport",
-    "lost_ul", "lost_dl", "lost_act", "drops",
+    "lost_ul", "lost_dl", "lost_act", "drops", "node_drops",
 )
 # "seed" is the episode's own seed (derived from scenario_seed and the episode index).
 
@@ -68,7 +68,8 @@ def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
         "energy_dl_j": res.energy_dl_j, "sim_time_s": res.sim_time_s, "wall_s": res.wall_s,
         "dtype": scn.message.dtype, "ablation": scn.message.ablation, "transport": transport,
         "lost_ul": res.lost["ul"], "lost_dl": res.lost["dl"], "lost_act": res.lost["act"],
-        "drops": int(sum(res.drops.values())),
+        "drops": int(sum(res.drops.values())),  # what the orchestrator refused itself
+        "node_drops": int(sum(res.node_drops.values())),  # the nodes' reports, unverifiable
     }
 
 
