@@ -10,9 +10,16 @@ from .link import (
     snr_db,
     transfer_time_s,
 )
-from .pathloss import MIN_D2D_M, los_probability, pathloss_db, shadowing_std_db
+from .pathloss import (
+    AERIAL_MAX_D2D_M,
+    MIN_D2D_M,
+    los_probability,
+    pathloss_db,
+    shadowing_std_db,
+)
 
 __all__ = [
+    "AERIAL_MAX_D2D_M",
     "LOS_MODELS",
     "MIN_D2D_M",
     "airtime_energy_j",

@@ -65,6 +65,28 @@ def test_radio_channel_matches_netmodel():
     assert st.los.all()
 
 
+@pytest.mark.parametrize("los_model, shadowing", [("los", False), ("probabilistic", True)])
+def test_a_uav_beyond_the_models_4_km_gets_no_rate_and_changes_no_other_link(los_model,
+                                                                                shadowing):
+    """Beyond the TR's aerial validity the link carries nothing (its transfers abort at the
+    cap) instead of the run failing; the UAVs in range get exactly what they got before, the
+    random draws included."""
+    scn = S.from_dict({"radio": {"los_model": los_model, "shadowing": shadowing}})
+    inside = np.array([[0.0, 0.0], [900.0, 1000.0], [1000.0 - 3999.0, 1000.0]])
+    far = inside.copy()
+    far[2, 0] = 1000.0 - 4000.5  # 4000.5 m from the BS
+    alone = RadioChannel(scn.radio, 50.0, np.random.default_rng(3)).state(inside, 27.0)
+    st = RadioChannel(scn.radio, 50.0, np.random.default_rng(3)).state(far, 27.0)
+    assert alone.rate_bps[2] > 0
+    assert st.rate_bps[2] == 0.0 and st.pathloss_db[2] == np.inf and not st.los[2]
+    np.testing.assert_array_equal(st.pathloss_db[:2], alone.pathloss_db[:2])
+    np.testing.assert_array_equal(st.rate_bps[:2], alone.rate_bps[:2])
+    emu = LinkEmulator(3)
+    (t,) = make_transfers("ul", 0, st, [2016] * 3, [0] * 3, 40.0, 0.5, uavs=[2])
+    emu.run_phase([t])
+    assert not t.delivered and t.airtime_s == 0.5
+
+
 def test_the_emulator_keeps_the_radio_books_ages_and_energy_per_uav_and_direction():
     # 10 kbit/s, caps 0.5 s. Round 0: both uplinks delivered (2000 bit: 0.2 s); round 1 at
     # t = 1: UAV 1's uplink (8000 bit: 0.8 s) is aborted, so the helper still holds its

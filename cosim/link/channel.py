@@ -4,6 +4,11 @@
 model, optional shadowing) between the UAVs and the base station; :class:`FixedRateChannel`
 gives every UAV the same rate (tests, what-if studies). Any object with ``state(positions_m,
 power_dbm) -> LinkState`` can stand in for them.
+
+A UAV farther than the TR's aerial validity (4 km ground distance) from the BS is out of the
+model's range: no formula is evaluated there. Its path loss is infinite and its rate 0, so its
+transfers are aborted at their cap like any link too weak to carry them, and the run goes on
+(a policy that flies away must not end the co-simulation).
 """
 
 from __future__ import annotations
@@ -50,13 +55,16 @@ class RadioChannel:
             if cached is not None and cached[0] == key:
                 return cached[1], cached[2]
         d2d = np.linalg.norm(pos[..., :2] - self._bs, axis=-1)
+        out = d2d > nm.AERIAL_MAX_D2D_M  # out of the model's range (module docstring)
         r = self.radio
+        # the out-of-range UAVs draw as if at the edge, so every other UAV's draws stay as they
+        # would be without them
         pl, los = nm.link_pathloss_db(
-            r.los_model, d2d, self.altitude_m, r.bs_height_m, r.carrier_ghz,
-            shadowing=r.shadowing, rng=self.rng,
+            r.los_model, np.minimum(d2d, nm.AERIAL_MAX_D2D_M), self.altitude_m, r.bs_height_m,
+            r.carrier_ghz, shadowing=r.shadowing, rng=self.rng,
         )
-        pl = np.atleast_1d(pl)
-        los = np.broadcast_to(np.atleast_1d(los), pl.shape).copy()
+        pl = np.where(out, np.inf, np.atleast_1d(pl))
+        los = np.broadcast_to(np.atleast_1d(los), pl.shape) & ~out
         if key is not None:
             self._cache = (key, pl, los)
         return pl, los
