@@ -47,6 +47,18 @@ def _first_pass(validation: Path) -> dict | None:
     return None
 
 
+def _best_arrival(validation: Path) -> str:
+    """The best validation arrival and its updates, for a method that missed the bar."""
+    if not validation.exists():
+        return "-"
+    with validation.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return "-"
+    best = max(rows, key=lambda r: float(r["arrived_fraction"]))
+    return f"{float(best['arrived_fraction']):.3f} ({best['updates']} upd)"
+
+
 def train_until_bar(args, method: str, out: Path) -> dict:
     cmd = [COSIM, "train", args.scenario, "--method", method,
            "--out", str(out), "--threads", str(args.threads), "--time-budget",
@@ -99,14 +111,15 @@ def main() -> None:
     print(f"\nbar: arrival >= {ARRIVAL_BAR}, risk <= {RISK_BAR}; budget {args.minutes} min, "
           f"{args.threads} thread(s); {args.scenario} {' '.join(args.set)}; runs in {root}")
     print(f"{'method':8} {'train clock':>12} {'real':>8} {'updates':>8} {'episodes':>9} "
-          f"{'eval arrived':>13} {'eval risk':>10} {'pass':>5}")
+          f"{'eval arrived':>13} {'eval risk':>10} {'pass':>5}  best validation arrival")
     for m, p, real, ev in rows:
         arr, risk = ev["arrived_fraction"], ev["collision_risk"]
         ok = p is not None and arr >= ARRIVAL_BAR and risk <= RISK_BAR
         clock = f"{float(p['wall_s']) / 60:.1f} min" if p else "-"
         upd, eps = (p["updates"], p["episode"]) if p else ("-", "-")
         print(f"{m:8} {clock:>12} {real / 60:7.1f}m {upd:>8} {eps:>9} {arr:13.3f} "
-              f"{risk:10.4f} {'yes' if ok else 'no':>5}")
+              f"{risk:10.4f} {'yes' if ok else 'no':>5}  "
+              f"{_best_arrival(root / m / 'validation.csv')}")
 
 
 if __name__ == "__main__":
