@@ -53,19 +53,22 @@ def test_bad_input_names_the_key(yaml_text, needle):
     assert str(info.value).startswith("x.yaml")
 
 
+def _numeric_fields(schema, optional=False, node=None, path=""):
+    """(dotted key, schema property) of every number field; with ``optional``, also the fields
+    that may be a number or null (``anyOf``)."""
+    node = schema if node is None else node
+    for name, prop in node.get("properties", {}).items():
+        if "$ref" in prop:
+            ref = prop["$ref"].split("/")[-1]
+            yield from _numeric_fields(schema, optional, schema["$defs"][ref], f"{path}{name}.")
+        elif prop.get("type") in ("number", "integer") or optional and any(
+                p.get("type") in ("number", "integer") for p in prop.get("anyOf", ())):
+            yield f"{path}{name}", prop
+
+
 def test_every_number_is_range_checked():
-    schema = json_schema()
-
-    def numeric_fields(node, path=""):
-        for name, prop in node.get("properties", {}).items():
-            if "$ref" in prop:
-                ref = prop["$ref"].split("/")[-1]
-                yield from numeric_fields(schema["$defs"][ref], f"{path}{name}.")
-            elif prop.get("type") in ("number", "integer"):
-                yield f"{path}{name}", prop
-
     unbounded = [
-        key for key, prop in numeric_fields(schema)
+        key for key, prop in _numeric_fields(json_schema())
         if not any(k in prop for k in ("minimum", "exclusiveMinimum"))
         and key not in ("seed",)
     ]
@@ -159,18 +162,7 @@ def test_a_large_file_is_refused_unread(tmp_path):
 
 
 def test_no_number_takes_a_boolean():
-    schema = json_schema()
-
-    def number_keys(node, path=""):
-        for name, prop in node.get("properties", {}).items():
-            if "$ref" in prop:
-                ref = prop["$ref"].split("/")[-1]
-                yield from number_keys(schema["$defs"][ref], f"{path}{name}.")
-            elif prop.get("type") in ("number", "integer") or any(
-                    p.get("type") in ("number", "integer") for p in prop.get("anyOf", ())):
-                yield f"{path}{name}"
-
-    keys = list(number_keys(schema))
+    keys = [key for key, _ in _numeric_fields(json_schema(), optional=True)]
     assert len(keys) > 40 and "training.entropy" in keys and "training.beta" in keys
     for key in keys:
         with pytest.raises(S.ScenarioError) as info:
