@@ -20,6 +20,7 @@ from typing import Any
 
 from cosim.net import wire
 from cosim.net.bus import Bus
+from cosim.net.host import wiring_for
 from cosim.net.keys import Keys
 from cosim.net.session import Sample, read_stamp
 
@@ -128,12 +129,13 @@ class Inbox:
         self.drop(key, reason, nbytes, node=node)
 
     def _listens(self, node: str, key: str) -> bool:
-        """Whether ``node`` subscribes to ``key`` (docs/wire-format.md, key table)."""
-        keys = self.keys
-        if node == "helper":
-            return key == keys.helper_ctl or key.startswith(keys.ul_rx("*")[:-1])
-        n = node[3:]
-        return n.isdigit() and key in (keys.agent_ctl(int(n)), keys.dl_rx(int(n)))
+        """Whether ``node`` subscribes to ``key``, by the node's own wiring (a ``*`` in a
+        subscription stands for one chunk of the key)."""
+        for sub in wiring_for(self.keys, node, self.n).subs:
+            if key == sub or (sub.endswith("/*") and key.startswith(sub[:-1])
+                              and "/" not in key[len(sub) - 1:]):
+                return True
+        return False
 
     # ------------------------------------------------------------------ filing
     def dispatch(self, item: Sample) -> None:
