@@ -18,9 +18,6 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
     Field,
     ValidationError,
     field_validator,
@@ -30,6 +27,17 @@ from pydantic import (
 from agents.spaces import OBS_DIM
 from cosim.dotted import apply_overrides
 from cosim.errors import ScenarioError, short_repr, shorten
+from cosim.schema_types import (
+    NO_BOOL,
+    KeyedError,
+    NonNegative,
+    NonNegativeInt,
+    Point2,
+    Positive,
+    PositiveInt,
+    Section,
+    keyed,
+)
 from cosim.yaml_limits import load_text, read_file
 from helper.method import Method
 
@@ -39,41 +47,10 @@ MAX_CELLS = 100_000  # sweep cells; counted from the list lengths, before any is
 MAX_ERROR_LINES = 20  # mistakes listed for one file; the rest are counted
 
 
-class _KeyedError(ValueError):
-    """A cross-field check that knows which dotted key is at fault."""
-
-    def __init__(self, key: str, value: Any, reason: str):
-        super().__init__(f"{key}: {reason} (got {short_repr(value)})")
-        self.key, self.value, self.reason = key, value, reason
-
-
-def _keyed(key: str, value: Any, reason: str) -> _KeyedError:
-    return _KeyedError(key, value, reason)
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
-
-
-def _not_bool(value: Any) -> Any:
-    # YAML reads true/false/yes/no as booleans, which pydantic would take as 1 and 0
-    if isinstance(value, bool):
-        raise ValueError("expected a number, not a boolean")
-    return value
-
-
-# numbers read as pydantic reads them (an int for a float, "1e-3", which YAML reads as a
-# string), but no boolean; NO_BOOL goes after Field(...), or the bounds leave the JSON Schema
-NO_BOOL = BeforeValidator(_not_bool)
-Positive = Annotated[float, Field(gt=0), NO_BOOL]
-NonNegative = Annotated[float, Field(ge=0), NO_BOOL]
-PositiveInt = Annotated[int, Field(ge=1), NO_BOOL]
-NonNegativeInt = Annotated[int, Field(ge=0), NO_BOOL]
-Point2 = tuple[Annotated[float, NO_BOOL], Annotated[float, NO_BOOL]]
 
 
 # ---------------------------------------------------------------------------- world
-class StartConfig(_Section):
+class StartConfig(Section):
     mode: Literal["uniform", "clustered", "crossing"] = Field(
         "uniform",
         description="uniform: anywhere in the area; clustered: a disc (Fig. 5 test); crossing: "
@@ -101,14 +78,14 @@ class StartConfig(_Section):
     @model_validator(mode="after")
     def _jitter_inside_radius(self):
         if self.crossing_radius_jitter_m >= self.crossing_radius_m:
-            raise _keyed(
+            raise keyed(
                 "world.start.crossing_radius_jitter_m", self.crossing_radius_jitter_m,
                 f"must be less than world.start.crossing_radius_m = {self.crossing_radius_m:g}",
             )
         return self
 
 
-class WindConfig(_Section):
+class WindConfig(Section):
     model: Literal["none", "gaussian", "ou"] = Field(
         "gaussian", description="none, i.i.d. Gaussian gusts, or Ornstein-Uhlenbeck wind"
     )
@@ -116,7 +93,7 @@ class WindConfig(_Section):
     tau_s: Positive = Field(5.0, description="correlation time of the OU wind")
 
 
-class RewardConfig(_Section):
+class RewardConfig(Section):
     goal_cap: Positive = Field(1.0, description="r_g: cap of the positive reward (paper: 1)")
     distance_unit_m: Positive = Field(
         1.0, description="distances are divided by this before the ^-0.5 of the reward"
@@ -137,7 +114,7 @@ class RewardConfig(_Section):
     )
 
 
-class WorldConfig(_Section):
+class WorldConfig(Section):
     num_uavs: Annotated[int, Field(ge=2, le=4096), NO_BOOL] = Field(4, description="N")
     area_m: Point2 = Field((1000.0, 1000.0), description="region [0,x] x [0,y] in metres")
     altitude_m: Annotated[float, Field(ge=1.5, le=300.0), NO_BOOL] = Field(
@@ -181,14 +158,14 @@ class WorldConfig(_Section):
 
 
 # ---------------------------------------------------------------------------- radio
-class LinkDirection(_Section):
+class LinkDirection(Section):
     power_dbm: Annotated[float, Field(ge=-50.0, le=70.0), NO_BOOL] = Field(
         description="transmit power P_T of this direction"
     )
     max_delay_s: Positive = Field(description="T_max: a transfer longer than this is aborted")
 
 
-class RadioConfig(_Section):
+class RadioConfig(Section):
     bandwidth_hz: Positive = Field(5e6, description="B, per UAV-helper pair (orthogonal bands)")
     noise_dbm_per_hz: Annotated[float, Field(ge=-250.0, le=0.0), NO_BOOL] = Field(
         -100.0, description="P_N, noise spectral density"
@@ -211,12 +188,12 @@ class RadioConfig(_Section):
 
 
 # ---------------------------------------------------------------------------- the rest
-class ControlConfig(_Section):
+class ControlConfig(Section):
     min_interval_s: Positive = Field(0.1, description="T_min of the control interval")
     training_interval_s: Positive = Field(0.1, description="fixed interval in training")
 
 
-class MessageConfig(_Section):
+class MessageConfig(Section):
     dtype: Literal["float32", "float16", "int8"] = Field(
         "float32", description="wire dtype of x^n and m^n (changes the payload size)"
     )
@@ -229,7 +206,7 @@ class MessageConfig(_Section):
     )
 
 
-class TrainingConfig(_Section):
+class TrainingConfig(Section):
     episodes: PositiveInt = Field(1000, description="training episodes")
     n_envs: PositiveInt = Field(16, description="environments stepped at once")
     batch_size: PositiveInt = Field(256, description="SAC minibatch")
@@ -266,11 +243,11 @@ class TrainingConfig(_Section):
     )
 
 
-class EvaluationConfig(_Section):
+class EvaluationConfig(Section):
     episodes: PositiveInt = Field(10, description="episodes per run / cell")
 
 
-class Scenario(_Section):
+class Scenario(Section):
     name: str = Field("unnamed", description="label used in outputs")
     description: str = Field("", description="free text")
     method: str = Field(
@@ -300,14 +277,14 @@ class Scenario(_Section):
         w, r = self.world, self.radio
         n_other = w.num_uavs - 1
         if Method.parse(self.method).agents_problem(w.num_uavs) is not None:
-            raise _keyed("method", self.method, f"ISHA needs K <= num_uavs - 1 = {n_other}")
+            raise keyed("method", self.method, f"ISHA needs K <= num_uavs - 1 = {n_other}")
         for axis, (lo, hi) in enumerate(zip((0.0, 0.0), w.area_m, strict=True)):
             if not lo <= w.destination_m[axis] <= hi:
-                raise _keyed("world.destination_m", list(w.destination_m), "outside world.area_m")
+                raise keyed("world.destination_m", list(w.destination_m), "outside world.area_m")
         if w.start.mode == "clustered":
             for axis in (0, 1):
                 if not 0.0 <= w.start.cluster_center_m[axis] <= w.area_m[axis]:
-                    raise _keyed(
+                    raise keyed(
                         "world.start.cluster_center_m", list(w.start.cluster_center_m),
                         "outside world.area_m",
                     )
@@ -315,7 +292,7 @@ class Scenario(_Section):
             (cx, cy), sp = w.start.crossing_center_m, w.start
             reach = sp.crossing_radius_m + sp.crossing_radius_jitter_m
             if not (reach <= cx <= w.area_m[0] - reach and reach <= cy <= w.area_m[1] - reach):
-                raise _keyed(
+                raise keyed(
                     "world.start.crossing_center_m", list(sp.crossing_center_m),
                     f"the crossing circle (radius {sp.crossing_radius_m:g} m + jitter "
                     f"{sp.crossing_radius_jitter_m:g} m) must lie inside world.area_m",
@@ -326,12 +303,12 @@ class Scenario(_Section):
             ("control.training_interval_s", self.control.training_interval_s, "control rounds"),
         ):  # a control round takes one plant sub-step or more
             if w.horizon_s / step > MAX_SUBSTEPS:
-                raise _keyed(key, step, f"world.horizon_s / {key} = {w.horizon_s / step:.3g} "
+                raise keyed(key, step, f"world.horizon_s / {key} = {w.horizon_s / step:.3g} "
                              f"{what} per episode; at most {MAX_SUBSTEPS} sub-steps are allowed")
         corners = [(x, y) for x in (0.0, w.area_m[0]) for y in (0.0, w.area_m[1])]
         far = max(math.dist(c, r.bs_position_m) for c in corners)
         if far > 4000.0:
-            raise _keyed(
+            raise keyed(
                 "radio.bs_position_m", list(r.bs_position_m),
                 f"the area reaches {far:.0f} m from the BS; UMi-AV is valid to 4000 m",
             )
@@ -349,9 +326,9 @@ def _format_validation_error(err: ValidationError, source: str) -> str:
     errors = err.errors()
     for e in errors[:MAX_ERROR_LINES]:
         key = shorten(".".join(str(p) for p in e["loc"]) or "(top level)")
-        keyed = (e.get("ctx") or {}).get("error")
-        if isinstance(keyed, _KeyedError):
-            lines.append(f"{source}: {keyed}")
+        cause = (e.get("ctx") or {}).get("error")
+        if isinstance(cause, KeyedError):
+            lines.append(f"{source}: {cause}")
         elif e["type"] == "extra_forbidden":
             lines.append(f"{source}: {key}: unknown key (value {short_repr(e['input'])})")
         elif e["type"] == "missing":
@@ -368,7 +345,7 @@ def _validation_error(err: ValidationError, source: str) -> ScenarioError:
     """One ScenarioError for every mistake pydantic found; its key and value are the first's."""
     first = err.errors()[0]
     keyed = (first.get("ctx") or {}).get("error")
-    if isinstance(keyed, _KeyedError):
+    if isinstance(keyed, KeyedError):
         key, value = keyed.key, keyed.value
     else:
         key, value = ".".join(str(p) for p in first["loc"]), first.get("input")
