@@ -223,7 +223,14 @@ class TrainingConfig(Section):
     )
     updates_per_step: PositiveInt = Field(1, description="updates per env step")
     warmup_steps: NonNegativeInt = Field(1000, description="random-action steps")
-    checkpoint_every: PositiveInt = Field(50, description="episodes per checkpoint")
+    checkpoint_every: PositiveInt = Field(
+        50, description="episodes between checkpoints: validation and the policy files"
+    )
+    resume_every_min: NonNegative = Field(
+        10.0, description="training minutes between resume states (checkpoint.pt with the "
+        "replay buffer, and curve.png), taken at a checkpoint; also at the end and on a clean "
+        "stop (0: at every checkpoint)"
+    )
     beta: Annotated[Positive | None, NO_BOOL] = Field(
         None, description="attention temperature; None = sqrt(63)"
     )

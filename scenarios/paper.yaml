@@ -116,8 +116,9 @@ training:                # multi-agent SAC (agents/sac.py), perfect channel, 0.1
   entropy_lr: 3.0e-4     # [ours] slower than lr: at 1e-3 lambda collapsed before any arrival
   updates_per_step: 1    # [ours] one update per batched env step (64 transitions)
   warmup_steps: 20000    # [ours] uniform random actions for the first 20000 transitions
-  checkpoint_every: 64   # [ours] episodes between checkpoints (the replay buffer makes them
-                         # ~90 MB; an interrupted run loses at most one interval)
+  checkpoint_every: 64   # [ours] episodes between checkpoints (validation, policy files)
+  resume_every_min: 10   # [ours] the resume state holds the replay buffer (~90 MB): written
+                         # at most every 10 training minutes, so a killed run loses at most that
   threads: 0             # [ours] all cores; the shipped policies were trained with --threads 1
   validation_episodes: 50  # [ours] at every checkpoint the policy flies 50 validation starts
                          # (deterministic, a seed stream of its own, neither the training nor the

@@ -232,3 +232,21 @@ def test_sigterm_stops_training_cleanly_like_ctrl_c(tmp_path):
         signal.signal(signal.SIGTERM, before)
     saved = torch.load(tmp_path / CHECKPOINT, weights_only=True)
     assert saved["env_steps"] == tr.env_steps  # saved at the stop, not at a periodic checkpoint
+
+
+def test_resume_state_waits_for_its_interval_and_the_log_is_appended(tmp_path):
+    tr = Trainer(_scn("training.resume_every_min=1000"), "isha1", tmp_path, seed=0, threads=1)
+    seen = []
+
+    def look(t):
+        if (tmp_path / POLICY).exists():  # a checkpoint has passed
+            seen.append((t.episode, (tmp_path / CHECKPOINT).exists()))
+        if (tmp_path / LOG).exists():  # appended rows read back as the rows written so far
+            written = [r["episode"] for r in t.rows[:t.log_rows_written]]
+            assert list(pd.read_csv(tmp_path / LOG)["episode"]) == written
+
+    tr.on_step = look
+    tr.run(8, progress=False)
+    assert seen and seen[0][0] >= 4 and not any(has for _, has in seen)  # not before the end
+    assert (tmp_path / CHECKPOINT).exists()  # ... but at the end
+    assert list(pd.read_csv(tmp_path / LOG)["episode"]) == list(range(1, 9))

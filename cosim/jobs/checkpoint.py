@@ -38,7 +38,8 @@ ARRIVAL_BAR = 0.95  # validation: arrivals count up to this, then collision risk
 
 
 RESUME_FREE_KEYS = ("name", "description", "evaluation", "sweep", "radio", "message")
-RESUME_FREE_TRAINING_KEYS = ("episodes", "checkpoint_every", "threads", "validation_episodes")
+RESUME_FREE_TRAINING_KEYS = ("episodes", "checkpoint_every", "resume_every_min", "threads",
+                             "validation_episodes")
 
 
 def training_hash(scn: Scenario) -> str:
@@ -59,13 +60,30 @@ def training_hash(scn: Scenario) -> str:
 
 # ---------------------------------------------------------------------------- saving
 def write_log(tr) -> None:
-    """``episodes.csv``: one row per finished episode."""
-    if tr.rows:
-        write_csv_atomic(tr.rows, tr.out / LOG, columns=list(LOG_COLUMNS))
+    """``episodes.csv``: one row per finished episode.
+
+    The first write of a run (and of a resume) writes the whole file atomically; later ones
+    append only the new rows, in one write: rewriting thousands of rows at every episode end
+    took a third of a long training's time. A crash in the middle of an append can leave a
+    torn last line; the resume rewrites the file from its checkpoint's rows."""
+    if not tr.rows:
+        return
+    path = tr.out / LOG
+    if tr.log_rows_written == 0 or not path.exists():
+        write_csv_atomic(tr.rows, path, columns=list(LOG_COLUMNS))
+    elif len(tr.rows) > tr.log_rows_written:
+        import pandas as pd
+
+        text = pd.DataFrame(tr.rows[tr.log_rows_written:]).to_csv(
+            index=False, header=False, columns=list(LOG_COLUMNS))
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(text)
+    tr.log_rows_written = len(tr.rows)
 
 
-def save(tr, validate: bool = True) -> None:
-    """Checkpoint, execution-only policy and learning curve, each written atomically.
+def save(tr, validate: bool = True, resume_state: bool = True) -> None:
+    """Execution-only policy and log, and (``resume_state``) the checkpoint and learning curve,
+    each written atomically.
 
     With ``training.validation_episodes`` > 0 (and ``validate``), the policy is first flown
     deterministically from that many starts of the validation stream; the best so far is
@@ -78,12 +96,15 @@ def save(tr, validate: bool = True) -> None:
     fresh = not tr.validation or tr.validation[-1]["episode"] != tr.episode
     if validate and k and fresh:
         _validate(tr, k)
-    buf = io.BytesIO()
-    torch.save(state_dict(tr), buf)
-    write_bytes_atomic(tr.out / CHECKPOINT, buf.getvalue())
+    if resume_state:
+        # the replay buffer makes this hundreds of MB late in a long run: hence not every time
+        buf = io.BytesIO()
+        torch.save(state_dict(tr), buf)
+        write_bytes_atomic(tr.out / CHECKPOINT, buf.getvalue())
+        tr.resume_saved_at_s = tr.wall_s
     tr.policy.save(tr.out / POLICY, execution_only=True)
     write_log(tr)
-    if tr.rows:
+    if tr.rows and resume_state:
         plot_curves(tr.rows, tr.out / CURVE, f"{tr.method} on {tr.scn.name}",
                     tr.validation)
 
@@ -176,6 +197,8 @@ def load_state_dict(tr, state: dict[str, Any], source: str) -> None:
     tr.ep_return = eps["ep_return"].clone()
     tr.stat_sums = {k: eps["stat_sums"][k].clone() for k in STAT_KEYS}
     tr.stat_count = int(eps["stat_count"])
+    tr.log_rows_written = 0  # the log may hold rows past this checkpoint: rewrite it whole
+    tr.resume_saved_at_s = tr.wall_s
 
 
 def resume(tr) -> None:

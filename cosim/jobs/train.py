@@ -15,13 +15,14 @@ Outputs in DIR:
 * ``checkpoint.pt`` -- everything needed to continue exactly: networks, optimizer state,
   lambda, replay buffer, every generator's state, the world state, the episode counter and the
   per-episode log. Plain data only (``torch.load(weights_only=True)``), written atomically
-  every ``training.checkpoint_every`` episodes, at the end, and on Ctrl-C or SIGTERM (the
-  first stops at the end of the current env step, saves and exits; a second one aborts at
-  once).
+  at the first checkpoint (every ``training.checkpoint_every`` episodes) after
+  ``training.resume_every_min`` minutes of training since the last one, at the end, and on
+  Ctrl-C or SIGTERM (the first stops at the end of the current env step, saves and exits; a
+  second one aborts at once). A killed run loses at most those minutes.
   ``--resume`` continues from it; the result is the same as an uninterrupted run (same
   thread count, same machine). The replay buffer is saved in full (its filled part), which
   makes checkpoints of a paper-scale run tens of MB.
-* ``policy.pt`` -- the execution-only policy (actor + the helper's policy module), written with
+* ``policy.pt`` -- the execution-only policy (actor + the helper's policy module), written at
   every checkpoint; ``cosim evaluate --policy DIR/policy.pt`` reads it.
 * ``episodes.csv`` -- one row per episode, in the order they end: episode, env_steps
   (transitions collected so far), reward (episode return, mean over UAVs), collision_risk,
@@ -197,6 +198,8 @@ class Trainer:
         self.env_steps = 0
         self.wall_s = 0.0
         self.rows: list[dict[str, Any]] = []
+        self.log_rows_written = 0  # rows of self.rows already in episodes.csv
+        self.resume_saved_at_s = 0.0  # training wall time of the last checkpoint.pt
         self.validation: list[dict[str, Any]] = []  # one row per validated checkpoint
         self.best: dict[str, Any] | None = None  # the best validated checkpoint so far
         self._stop = False
@@ -292,6 +295,7 @@ class Trainer:
         if episodes < 1:
             raise UserError("--episodes", "must be >= 1", episodes)
         every = int(self.scn.training.checkpoint_every)
+        resume_every_s = 60.0 * float(self.scn.training.resume_every_min)
         display = TrainingProgress(self, episodes, progress)
         old_handlers = _install_stop_handlers(self)
         t_last = time.perf_counter()
@@ -312,7 +316,8 @@ class Trainer:
                     if self.episode != before:
                         self._write_log()
                         if self.episode // every > before // every:
-                            self.save()
+                            due = self.wall_s - self.resume_saved_at_s >= resume_every_s
+                            self.save(resume_state=due)
                     if self._stop:
                         raise stop_exception(self._stop_signal)
                     if time_budget_s is not None and self.wall_s >= time_budget_s:
@@ -350,9 +355,10 @@ class Trainer:
     def _write_log(self) -> None:
         checkpoint.write_log(self)
 
-    def save(self, validate: bool = True) -> None:
-        """Checkpoint, policy files, log and curve (:func:`cosim.jobs.checkpoint.save`)."""
-        checkpoint.save(self, validate)
+    def save(self, validate: bool = True, resume_state: bool = True) -> None:
+        """Policy files and log, and the checkpoint and curve with ``resume_state``
+        (:func:`cosim.jobs.checkpoint.save`)."""
+        checkpoint.save(self, validate, resume_state)
 
     def state_dict(self) -> dict[str, Any]:
         return checkpoint.state_dict(self)
