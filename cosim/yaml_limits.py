@@ -1,7 +1,9 @@
 """Scenario YAML read within fixed bounds: a mistaken or hostile file is refused quickly, in one
 line, instead of exhausting memory, the stack or the terminal.
 
-The bounds: the file's size, the nesting depth and the number of nodes. Anchors and aliases
+The bounds: the file's size, the nesting depth and the number of nodes. A key written twice in
+one mapping is refused too (YAML's loaders keep the last silently, so a forgotten earlier line
+would win or lose unseen), naming the dotted key and both lines. Anchors and aliases
 (`&name`, `*name`) are refused: a few hundred bytes of nested aliases stand for millions of
 values (the "billion laughs"), and a scenario has nothing that needs them. Each refusal is a
 `ScenarioError` keyed by the file, saying which limit and its value, with the line and column.
@@ -55,6 +57,42 @@ class _BoundedLoader(yaml.SafeLoader):
         finally:
             self._depth -= 1
 
+    def construct_document(self, node):
+        _refuse_duplicate_keys(self, node, [])
+        return super().construct_document(node)
+
+
+def _key_of(loader: yaml.SafeLoader, node: Any) -> Any:
+    """The value a mapping key constructs to (so `1` and `0x1`, `yes` and `true` are the same
+    key, as they are after loading); a key that is not a plain value is compared by its text."""
+    if isinstance(node, yaml.ScalarNode):
+        try:
+            key = loader.construct_object(node, deep=True)
+            hash(key)
+            return (type(key).__name__, key)
+        except (yaml.YAMLError, TypeError, ValueError):
+            pass
+    return ("node", node.tag, repr(node.value)[:200])
+
+
+def _refuse_duplicate_keys(loader: yaml.SafeLoader, node: Any, path: list[str]) -> None:
+    """Walk the composed tree (already bounded in size and depth) for a key given twice."""
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[Any, Any] = {}
+        for key_node, value_node in node.value:
+            key = _key_of(loader, key_node)
+            name = str(key_node.value) if isinstance(key_node, yaml.ScalarNode) else "<key>"
+            dotted = ".".join([*path, name])
+            if key in seen:
+                raise ScenarioError(shorten(dotted), f"key given twice (lines "
+                                    f"{seen[key].line + 1} and {key_node.start_mark.line + 1}); "
+                                    "keep one")
+            seen[key] = key_node.start_mark
+            _refuse_duplicate_keys(loader, value_node, [*path, name])
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _refuse_duplicate_keys(loader, item, [*path, str(i)])
+
 
 def _where(mark: Any) -> str:
     return f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown position"
@@ -69,6 +107,8 @@ def load_text(text: str, source: str) -> Any:
         return loader.get_single_data()
     except _Refused as exc:
         raise ScenarioError(source, f"{exc.reason} (at {_where(exc.mark)})") from None
+    except ScenarioError as exc:  # a duplicate key: named by its dotted key, from this file
+        raise ScenarioError(exc.key, exc.message, source=source) from None
     except yaml.YAMLError as exc:
         problem = getattr(exc, "problem", None) or str(exc)
         where = _where(getattr(exc, "problem_mark", None))

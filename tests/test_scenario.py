@@ -131,6 +131,11 @@ BIG_SWEEP = ("sweep:\n  seed: [" + ", ".join(map(str, range(1000))) + "]\n"
         ("control: {training_interval_s: 1.0e-9}", "control.training_interval_s: world.horizon_s"),
         ("sweep: {world.substep_s: [0.1, 1.0e-12]}", "sweep.world.substep_s[1]"),
         (BIG_SWEEP, "sweep: 1000 x 100 x 100 = 10000000 cells; at most 100000"),
+        ("seed: 1\nradio:\n  downlink:\n    power_dbm: 30\n    power_dbm: 20\n",
+         "x.yaml: radio.downlink.power_dbm: key given twice (lines 4 and 5)"),
+        ("seed: 1\nseed: 2\n", "x.yaml: seed: key given twice (lines 1 and 2)"),
+        ("sweep: {seed: [1, 2], seed: [3]}", "sweep.seed: key given twice"),
+        ("world: {area_m: [100, 100]}\nworld: {substep_s: 0.1}\n", "world: key given twice"),
     ],
 )
 def test_bad_input_is_refused_in_one_short_message(yaml_text, needle):
