@@ -83,8 +83,9 @@ def test_interrupted_sweep_resumes_to_the_same_table(tmp_path, smoke_policies, s
 def test_a_failing_cell_does_not_stop_the_others(tmp_path, smoke_policies, smoke_scenario):
     (tmp_path / "pols").mkdir()
     (tmp_path / "pols" / "isha1.pt").write_bytes((smoke_policies / "isha1.pt").read_bytes())
+    (tmp_path / "pols" / "mha3.pt").write_bytes(b"not a policy")  # fails in its cells only
     out = run_sweep(smoke_scenario(), tmp_path / "sw", options=options(tmp_path / "pols"), jobs=2)
-    assert len(out.ran) == 2 and len(out.failed) == 2  # no mha3 policy there
+    assert len(out.ran) == 2 and len(out.failed) == 2
     assert all("mha3" in cid for cid in out.failed)
     assert len(list((tmp_path / "sw" / "failures").iterdir())) == 2
     assert len(pd.read_parquet(out.results_path)) == 2
@@ -127,6 +128,44 @@ def test_cli_sweep_bad_keys_exit_2_and_full_run(tmp_path, smoke_policies):
                   "--no-trace", "--resume")
     assert again.returncode == 0, again.stderr
     assert "4 cell(s): 2 ran, 2 already finished" in again.stdout
+
+
+def test_policy_dir_is_checked_before_any_cell_runs(tmp_path, smoke_policies, smoke_scenario):
+    """A missing --policy-dir, or one without a method's file, is refused up front (naming the
+    flag, the folder and the methods), not once per cell after the others ran."""
+    out = tmp_path / "sw"
+    with pytest.raises(UserError) as info:
+        run_sweep(smoke_scenario(), out, options=options(tmp_path / "nowhere"), jobs=1)
+    assert str(info.value) == f"--policy-dir: no such folder (got {str(tmp_path / 'nowhere')!r})"
+    (tmp_path / "pols").mkdir()
+    (tmp_path / "pols" / "isha1.pt").write_bytes((smoke_policies / "isha1.pt").read_bytes())
+    with pytest.raises(UserError) as info:
+        run_sweep(smoke_scenario(), out, options=options(tmp_path / "pols"), jobs=1)
+    assert str(info.value).startswith(f"--policy-dir: {tmp_path / 'pols'} has no policy file "
+                                      "for method(s) mha3 (expected <method>.pt; it holds: isha1)")
+    assert not out.exists()  # nothing ran, nothing written
+    only = run_sweep(smoke_scenario(), out, options=options(tmp_path / "pols"), jobs=1,
+                     only=["method=isha1"])  # the cells that need only isha1 run
+    assert not only.failed and len(only.ran) == 2
+
+
+def test_cli_policy_dir_refusal_is_one_line(tmp_path, smoke_policies):
+    import contextlib
+    import io
+
+    from cosim import cli
+
+    (tmp_path / "pols").mkdir()
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        code = cli.main(["run", str(ROOT / "scenarios" / "smoke.yaml"), "--out",
+                         str(tmp_path / "sw"), "--policy-dir", str(tmp_path / "pols"),
+                         "--quiet", "--no-trace"])
+    assert code == 2
+    line = err.getvalue().strip()
+    assert "\n" not in line and line.startswith("cosim run: error: --policy-dir: ")
+    assert "has no policy file for method(s) isha1, mha3" in line
+    assert not (tmp_path / "sw").exists()
 
 
 # ------------------------------------------------------------------ resume only what it was made of

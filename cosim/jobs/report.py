@@ -399,6 +399,8 @@ def build_report(root: str | Path, training: str | Path | None = None,
 
     if value_episodes is None:
         value_episodes = VALUE_EPISODES if rollouts else 0
+    if policy_dir is not None and not Path(policy_dir).is_dir():
+        raise UserError("--policy-dir", "no such folder", str(policy_dir))
     root = Path(root)
     data = load_run(root)
     manifest_path = root / "manifest.json"

@@ -42,7 +42,7 @@ from cosim.runtime import EpisodeResult, Runtime, RuntimeOptions
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
 
 __all__ = ["RuntimeOptions", "run_scenario", "episode_row", "write_outputs", "load_policy",
-           "check_policy"]
+           "check_policy", "check_policy_dir"]
 
 EPISODE_COLUMNS = (
     "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "scenario_seed", "seed",
@@ -171,6 +171,23 @@ def check_policy(scn, policy: Policy, ppath: Path) -> None:
     misfit = policy.misfit(scn.world.num_uavs, scn.world.obs_dim, f"policy {ppath.name}")
     if misfit is not None:
         raise misfit
+
+
+def check_policy_dir(folder: str | Path, methods, option: str = "--policy-dir") -> dict[str, Path]:
+    """The policy file ``<folder>/<method>.pt`` of each of ``methods``; a :class:`UserError`
+    naming ``option``, the folder and every missing method when the folder or a file is not
+    there (checked before anything runs, not once per cell)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "no such folder"
+        raise UserError(option, what, str(folder))
+    files = {m: folder / f"{m}.pt" for m in dict.fromkeys(methods)}
+    missing = [m for m, p in files.items() if not p.is_file()]
+    if missing:
+        have = ", ".join(sorted(p.stem for p in folder.glob("*.pt"))) or "none"
+        raise UserError(option, f"{folder} has no policy file for method(s) "
+                        f"{', '.join(missing)} (expected <method>.pt; it holds: {have})")
+    return files
 
 
 def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: str | None = None,

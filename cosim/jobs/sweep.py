@@ -106,9 +106,9 @@ def run_cell_payload(payload: dict[str, Any], progress: Any = None) -> dict[str,
     work = Path(tempfile.mkdtemp(prefix="cosim-cell-"))
     started = time.time()
     cell_id = payload["cell_id"]
-    policy = payload.get("policy")
+    policy, option = payload.get("policy"), "--policy"
     if payload.get("policy_dir"):  # one trained policy per method: <dir>/<method>.pt
-        policy = str(Path(payload["policy_dir"]) / f"{scn.method}.pt")
+        policy, option = str(Path(payload["policy_dir"]) / f"{scn.method}.pt"), "--policy-dir"
 
     def on_round(info):
         if info.done and progress is not None:
@@ -119,7 +119,7 @@ def run_cell_payload(payload: dict[str, Any], progress: Any = None) -> dict[str,
             scn, work, episodes=payload.get("episodes"), policy_path=policy,
             options=RuntimeOptions(**payload.get("runtime", {})), trace=payload.get("trace", True),
             command=payload.get("command"), progress=False, source=payload.get("source", ""),
-            on_round=on_round,
+            on_round=on_round, policy_option=option,
         )
         files = {
             str(p.relative_to(work)): p.read_bytes() for p in sorted(work.rglob("*")) if p.is_file()
@@ -244,6 +244,8 @@ def run_sweep(
         raise UserError("--episodes", "must be >= 1", options["episodes"])
     if options.get("policy"):
         _check_policy_file(options["policy"], cells)
+    if options.get("policy_dir"):
+        _check_policy_dir(options["policy_dir"], cells)
     claim_output_folder(out, sweep=True, resume=resume, force=force)
     if resume:
         _refuse_other_configuration(out, scn, options, cells)
@@ -287,6 +289,14 @@ def _check_policy_file(path: str, cells: list[Cell]) -> None:
     policy = Policy.load(path, "--policy")
     for c in cells:
         check_policy(c.scenario, policy, Path(path))
+
+
+def _check_policy_dir(folder: str, cells: list[Cell]) -> None:
+    """`--policy-dir`: the folder holds a `<method>.pt` for every method of the cells (refused
+    here, once, naming the missing methods); what is in each file is checked by its cells."""
+    from cosim.jobs.run import check_policy_dir
+
+    check_policy_dir(folder, [c.scenario.method for c in cells])
 
 
 # what the flags that set the cells' options are called, for --resume's refusal
