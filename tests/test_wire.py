@@ -374,3 +374,42 @@ def test_readdress_changes_only_the_receiver():
 def test_doc_describes_the_ul_end_masks():
     doc = (Path(__file__).resolve().parents[1] / "docs" / "wire-format.md").read_text()
     assert "shape `(2, N)`" in doc and "landed" in doc and "switch_s" in doc
+
+
+# ------------------------------------------------------------------ drop reasons: one list
+_REPO = Path(__file__).resolve().parents[1]
+
+
+def _literal_reasons(path: str, pattern: str) -> set[str]:
+    import re
+
+    return set(re.findall(pattern, (_REPO / path).read_text()))
+
+
+def test_every_reason_a_node_can_report_is_in_the_one_list():
+    """A node's host reports the wire's rejections (WireError.reason), its own refusals
+    (channel, kind, address) and the node state machines' Drop reasons; the orchestrator
+    checks reports against wire.NODE_DROP_REASONS, so each of them must be in it (else a real
+    drop would be counted as a forged `report`)."""
+    from cosim.runtime import inbox
+
+    raised = _literal_reasons("cosim/net/wire.py", r'WireError\(\s*"([a-z_]+)"')
+    hosted = _literal_reasons("cosim/net/host.py", r'_drop\(\s*key,\s*"([a-z_]+)"')
+    ruled = (_literal_reasons("agents/node.py", r'Drop\("([a-z_]+)"\)')
+             | _literal_reasons("helper/node.py", r'Drop\("([a-z_]+)"\)'))
+    assert raised and hosted and ruled  # the patterns still find the call sites
+    assert raised == set(wire.WIRE_REJECTIONS)
+    assert hosted | ruled <= set(wire.NODE_RULE_DROPS)
+    assert raised | hosted | ruled == wire.NODE_DROP_REASONS
+    assert inbox.NODE_DROP_REASONS is wire.NODE_DROP_REASONS
+    assert not wire.NODE_DROP_REASONS & set(wire.ORCHESTRATOR_DROPS)
+    with pytest.raises(AssertionError):
+        WireError("meteor", "a reason outside the list is a bug")
+
+
+def test_the_drop_reasons_are_documented():
+    doc = (_REPO / "docs" / "wire-format.md").read_text()
+    section = doc[doc.index("### Drop reasons"):]
+    section = section[:section.index("\n### ", 5)]
+    for reason in (*wire.WIRE_REJECTIONS, *wire.NODE_RULE_DROPS, *wire.ORCHESTRATOR_DROPS):
+        assert f"`{reason}`" in section, reason

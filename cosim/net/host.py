@@ -180,9 +180,11 @@ def host_node(plan: NodePlan, keys: Keys, name: str, publish: Publish | None) ->
 
 
 def drop_reason(exc: BaseException) -> str:
-    """A short reason code for a rejected message (``WireError.reason`` when there is one)."""
+    """A short reason code for a rejected message: ``WireError.reason`` (one of
+    ``wire.NODE_DROP_REASONS``) when there is one, else the exception's type name (a bug in a
+    node, which the orchestrator then counts as an impossible ``report``)."""
     reason = getattr(exc, "reason", None)
-    return reason if isinstance(reason, str) and reason else type(exc).__name__
+    return reason if reason in wire.NODE_DROP_REASONS else type(exc).__name__
 
 
 class NodeHost:

@@ -48,6 +48,10 @@ __all__ = [
     "Kind",
     "DTYPES",
     "WireError",
+    "WIRE_REJECTIONS",
+    "NODE_RULE_DROPS",
+    "NODE_DROP_REASONS",
+    "ORCHESTRATOR_DROPS",
     "WireHeader",
     "WireMessage",
     "encode",
@@ -105,15 +109,31 @@ _DTYPE_BY_CODE = {d.code: d for d in DTYPES.values()}
 _KIND_CODES = {int(k) for k in Kind}
 
 
+# Drop reasons (docs/wire-format.md, "Drop reasons"): the one list that the nodes' hosts report
+# and the orchestrator checks their reports against.
+# - what this decoder rejects (WireError.reason)
+WIRE_REJECTIONS = ("truncated", "magic", "version", "kind", "dtype", "flags", "ndim", "shape",
+                   "oversized", "crc", "scale", "nan", "range", "field")
+# - what a node refuses by its own rules after decoding: a channel it does not listen on, a
+#   kind or shape that channel does not carry, the wrong sender or receiver for the key, a
+#   frame of a round it is not in (earlier: late, the helper's later: early)
+NODE_RULE_DROPS = ("channel", "kind", "shape", "address", "late", "early")
+# - every reason a node may give in a drop report
+NODE_DROP_REASONS = frozenset(WIRE_REJECTIONS + NODE_RULE_DROPS)
+# - what only the orchestrator drops: a key it does not accept, a second copy of a filed
+#   frame, a drop report that cannot be the node's
+ORCHESTRATOR_DROPS = ("key", "duplicate", "report")
+
+
 class WireError(ValueError):
     """A message that cannot be encoded or must be rejected on receipt.
 
     ``reason`` is a short stable code for counting rejections: one of
-    ``truncated``, ``magic``, ``version``, ``kind``, ``dtype``, ``flags``, ``ndim``, ``shape``,
-    ``oversized``, ``crc``, ``scale``, ``nan``, ``range``, ``field``.
+    :data:`WIRE_REJECTIONS`.
     """
 
     def __init__(self, reason: str, detail: str):
+        assert reason in WIRE_REJECTIONS, reason  # a new reason goes into the list first
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
         self.detail = detail

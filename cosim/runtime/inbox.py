@@ -30,10 +30,8 @@ _NAN = float("nan")
 _MISSES_BEFORE_UNRESPONSIVE = 3
 CATEGORIES = ("ul", "dl", "act", "att")
 # what a node may give as the reason of a drop (docs/wire-format.md): the wire's rejections
-# and the nodes' own rules
-NODE_DROP_REASONS = frozenset({
-    "magic", "version", "truncated", "oversized", "field", "flags", "kind", "dtype", "ndim",
-    "shape", "scale", "range", "nan", "crc", "late", "early", "address", "channel"})
+# and the nodes' own rules, one list beside the wire's definition
+NODE_DROP_REASONS = wire.NODE_DROP_REASONS
 _MAX_FRAME_BYTES = wire.FIXED_HEADER_SIZE + 2 * wire.MAX_NDIM + wire.MAX_PAYLOAD_BYTES
 
 
