@@ -381,6 +381,72 @@ def test_well_formed_lies_change_no_metric(tmp_path):
     assert res.lost == clean.lost
 
 
+@pytest.mark.zenoh
+def test_frames_with_a_wrong_t_sim_change_no_metric():
+    """An authenticated peer watches UAV 0's observations and, the moment round k starts,
+    publishes well-formed frames for round k from the sender their keys name, ahead of the
+    real ones, with a t_sim that is not the send time the round scheduled: an uplink, a
+    downlink and an action of UAV 0. Each is dropped (`t_sim`), the real ones are taken, and
+    every metric is that of the clean run with the same seed."""
+    scn = _scn(method="isha1")
+    pol = _policy("isha1")
+    with Runtime(scn, pol, options=RuntimeOptions(transport="direct")) as rt:
+        clean = rt.run_episode(0, max_rounds=8)
+    K, H, E = wire.Kind, wire.HELPER, wire.EMULATOR
+    with Runtime(scn, pol, options=RuntimeOptions()) as rt:
+        keys = rt.keys
+        attacker = open_client(rt.endpoint, auth=rt.credentials.client_config())
+        pubs = {k: declare_publisher(attacker, k)
+                for k in (keys.ul_tx(0), keys.dl_tx(0), keys.act_tx(0))}
+        for p in pubs.values():
+            assert wait_matching(p, 3.0)
+        forged: list[int] = []
+
+        def lie(sample):
+            key = str(sample.key_expr)
+            if key == f"{keys.root}/probe":
+                forged.append(-1)
+                return
+            if key != keys.agent_ctl(0):
+                return
+            msg = wire.decode(sample.payload.to_bytes())
+            if msg.kind != K.OBSERVATION:
+                return
+            k, t = msg.round, msg.t_sim_s + 0.25  # the right round, a wrong time
+            pubs[keys.ul_tx(0)].put(wire.encode(np.ones(63, np.float32), kind=K.UPLINK,
+                                                sender=0, receiver=H, round=k, t_sim_s=t))
+            pubs[keys.dl_tx(0)].put(wire.encode(np.ones(21, np.float32), kind=K.DOWNLINK,
+                                                sender=H, receiver=0, round=k, t_sim_s=t))
+            pubs[keys.act_tx(0)].put(wire.encode(np.array([0.9, -0.9], np.float32),
+                                                 kind=K.ACTION, sender=0, receiver=E,
+                                                 round=k, t_sim_s=t))
+            forged.append(k)
+
+        sub = attacker.declare_subscriber(f"{keys.root}/**", lie)
+        probe = declare_publisher(rt.bus.hub.session, f"{keys.root}/probe")
+        deadline = time.perf_counter() + 5.0
+        while not forged and time.perf_counter() < deadline:  # the peer is subscribed
+            probe.put(b"probe")
+            time.sleep(0.02)
+        assert forged
+        try:
+            res = rt.run_episode(0, max_rounds=8)
+            time.sleep(0.2)
+        finally:
+            sub.undeclare()
+            attacker.close()
+    assert [k for k in forged if k >= 0] == list(range(8))
+    assert res.summary == clean.summary
+    assert [r["interval_s"] for r in res.rounds_log] == [r["interval_s"]
+                                                         for r in clean.rounds_log]
+    assert res.lost == clean.lost
+    for a, b in zip(res.records, clean.records, strict=True):
+        for f in ("direction", "uav", "round", "delivered", "payload_bits", "t_send_s",
+                  "t_deliver_s", "age_s", "switch_s"):
+            assert a[f] == b[f], (f, a, b)
+    assert res.drops.get("t_sim", 0) >= 8 and set(res.drops) <= {"t_sim", "late"}, res.drops
+
+
 @pytest.mark.processes
 @pytest.mark.slow
 @pytest.mark.zenoh

@@ -121,8 +121,9 @@ NODE_RULE_DROPS = ("channel", "kind", "shape", "address", "late", "early")
 # - every reason a node may give in a drop report
 NODE_DROP_REASONS = frozenset(WIRE_REJECTIONS + NODE_RULE_DROPS)
 # - what only the orchestrator drops: a key it does not accept, a second copy of a filed
-#   frame, a drop report that cannot be the node's
-ORCHESTRATOR_DROPS = ("key", "duplicate", "report")
+#   frame, a drop report that cannot be the node's, a frame whose t_sim is not the send time
+#   the emulator scheduled for it
+ORCHESTRATOR_DROPS = ("key", "duplicate", "report", "t_sim")
 
 
 class WireError(ValueError):

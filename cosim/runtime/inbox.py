@@ -2,7 +2,8 @@
 
 Every frame a node sends the orchestrator (uplinks and downlinks to time, actions, attention
 scores, drop reports) arrives here. :meth:`Inbox.dispatch` validates it (the wire format, the
-kind and shape its key carries, sender and receiver, the round in progress, no duplicate)
+kind and shape its key carries, sender and receiver, the round in progress, the t_sim the
+round scheduled for it, no duplicate)
 and files it in the round's buffer of its category; anything else is dropped, counted and
 traced (``/drops``), as are the nodes' own drop reports. :meth:`Inbox.wait_for` waits for the
 frames a stage needs, with a wall-clock deadline per wait (``node_timeout_s``); liveliness
@@ -85,11 +86,22 @@ class Inbox:
         self.node_drops: dict[str, int] = {}  # reason -> count, as the nodes report them
         self.drop_log: list[dict] = []
         self.transit: list[float] = []  # one-way zenoh crossings measured
+        # per category: {slot: the t_sim the emulator scheduled for that frame}; a slot
+        # missing here has no frame due yet (what comes is dropped as `t_sim`)
+        self.t_sim: dict[str, dict] = {c: {} for c in CATEGORIES}
 
     def new_round(self, k: int) -> None:
         self.round = k
         for b in self.buffers.values():
             b.clear()
+        for t in self.t_sim.values():
+            t.clear()
+
+    def expect_t_sim(self, cat: str, slots, t_s: float) -> None:
+        """From now on, the frames of ``cat`` for ``slots`` must carry ``t_sim_s == t_s``: the
+        send time the round scheduled for them (the time of the control frame they answer)."""
+        for slot in slots:
+            self.t_sim[cat][slot] = float(t_s)
 
     def only(self, cat: str, uavs) -> dict:
         """The entries of buffer ``cat`` for ``uavs`` (a landed UAV's frame, if any came, is
@@ -173,6 +185,8 @@ class Inbox:
             return self.drop(item.key, "shape", len(item.payload))
         if msg.round != self.round:
             return self.drop(item.key, "late", len(item.payload))
+        if msg.t_sim_s != self.t_sim[cat].get("att" if who is None else who):
+            return self.drop(item.key, "t_sim", len(item.payload))
         return msg
 
     def _crossings(self, item: Sample) -> tuple[float, float]:

@@ -133,6 +133,9 @@ def start_round(ctx: RoundContext, ep: EpisodeState, k: int) -> RoundState:
                    flying=np.flatnonzero(~world.arrived[0].numpy()).tolist())
     r.t_ul = r.t_dl = r.t_k
     r.delivered = np.zeros(ctx.n, np.float32)
+    # what each answer must carry as t_sim: the time of the frame it answers (an uplink or,
+    # without a radio, an action: the observation's t_k)
+    ep.inbox.expect_t_sim("ul" if ctx.radio else "act", r.flying, r.t_k)
     if ep.trace is not None:
         trace_poses(ctx, ep, r.t_k)
     return r
@@ -172,6 +175,11 @@ def helper_stage(ctx: RoundContext, ep: EpisodeState, r: RoundState) -> None:
     masks = np.zeros((2, ctx.n), np.float32)
     masks[0] = r.delivered
     masks[1, r.flying] = 1.0
+    # the helper's downlinks (and scores) carry UL_END's t_ul, and so does an agent's action
+    # on its downlink
+    for cat in ("dl", "act"):
+        ep.inbox.expect_t_sim(cat, r.flying, r.t_ul)
+    ep.inbox.expect_t_sim("att", ("att",), r.t_ul)
     ctx.bus.send(ctx.keys.helper_ctl,
                  control_frame(masks, wire.Kind.UL_END, wire.HELPER, r.k, r.t_ul))
     ep.inbox.wait_for("dl", set(r.flying), helper_name)
@@ -221,6 +229,7 @@ def act(ctx: RoundContext, ep: EpisodeState, r: RoundState) -> None:
         r.answered = set(ep.inbox.only("ul", r.flying))
         empty = np.zeros(0, np.float32)
         for m in sorted(r.answered - r.got_dl):
+            ep.inbox.expect_t_sim("act", (m,), r.t_dl)  # acting on DL_END: its t_dl
             ctx.bus.send(ctx.keys.agent_ctl(m),
                          control_frame(empty, wire.Kind.DL_END, m, r.k, r.t_dl))
     else:
