@@ -27,6 +27,7 @@ from pydantic import (
 from agents.spaces import OBS_DIM
 from cosim.dotted import apply_overrides
 from cosim.errors import ScenarioError, short_repr, shorten
+from cosim.scenario_radio import RadioConfig
 from cosim.schema_types import (
     NO_BOOL,
     KeyedError,
@@ -158,33 +159,7 @@ class WorldConfig(Section):
 
 
 # ---------------------------------------------------------------------------- radio
-class LinkDirection(Section):
-    power_dbm: Annotated[float, Field(ge=-50.0, le=70.0), NO_BOOL] = Field(
-        description="transmit power P_T of this direction"
-    )
-    max_delay_s: Positive = Field(description="T_max: a transfer longer than this is aborted")
-
-
-class RadioConfig(Section):
-    bandwidth_hz: Positive = Field(5e6, description="B, per UAV-helper pair (orthogonal bands)")
-    noise_dbm_per_hz: Annotated[float, Field(ge=-250.0, le=0.0), NO_BOOL] = Field(
-        -100.0, description="P_N, noise spectral density"
-    )
-    carrier_ghz: Annotated[float, Field(ge=0.5, le=100.0), NO_BOOL] = Field(2.0, description="f_c")
-    bs_position_m: Point2 = Field((1000.0, 1000.0), description="helper / base station (x, y)")
-    bs_height_m: Annotated[float, Field(gt=1.0, le=100.0), NO_BOOL] = Field(
-        10.0, description="BS antenna height h_BS (the TR assumes 10 m)"
-    )
-    los_model: Literal["probabilistic", "los", "nlos", "expected"] = Field(
-        "los", description="LoS per transfer drawn, fixed LoS/NLoS, or P_LoS-weighted loss"
-    )
-    shadowing: bool = Field(False, description="add TR 36.777 log-normal shadowing per transfer")
-    uplink: LinkDirection = LinkDirection(power_dbm=40.0, max_delay_s=0.5)
-    downlink: LinkDirection = LinkDirection(power_dbm=30.0, max_delay_s=0.5)
-    timed_bits: Literal["payload+header", "payload"] = Field(
-        "payload+header",
-        description="what the emulator times: the whole message or the payload only (the paper)",
-    )
+# LinkDirection and RadioConfig: cosim.scenario_radio
 
 
 # ---------------------------------------------------------------------------- the rest

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .pathloss import _out, los_probability, pathloss_db, shadowing_std_db
+from .spatial import normal_cdf
 
 LOS_MODELS = ("probabilistic", "los", "nlos", "expected")
 
@@ -91,3 +92,45 @@ def link_pathloss_db(
         return _out(pl), _out(los)
     pl = pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, los, shadowing=shadowing, rng=rng)
     return pl, _out(los)
+
+
+def consistent_pathloss_db(
+    los_model: str,
+    d2d_m,
+    h_uav_m,
+    h_bs_m=10.0,
+    fc_ghz=2.0,
+    *,
+    shadowing: bool = False,
+    los_gauss,
+    shadow_los,
+    shadow_nlos,
+):
+    """Path loss from given large-scale variables (no draw here). Returns (pathloss_db, los).
+
+    `los_gauss`, `shadow_los`, `shadow_nlos` are unit-variance Gaussians per UAV (see
+    netmodel.spatial): under "probabilistic" the UAV is in LoS where Phi(los_gauss) < P_LoS;
+    "los" / "nlos" fix the state and "expected" averages the losses in dB (its state is
+    P_LoS >= 0.5), as in :func:`link_pathloss_db`. With `shadowing`, the shadowing in dB is
+    sigma(state) times the variable of that state (`shadow_los` in LoS, `shadow_nlos` else).
+    """
+    if los_model not in LOS_MODELS:
+        raise ValueError(f"los_model must be one of {LOS_MODELS} (got {los_model!r})")
+    shape = np.broadcast_shapes(np.shape(d2d_m), np.shape(h_uav_m), np.shape(los_gauss))
+    if los_model == "probabilistic":
+        los = normal_cdf(los_gauss) < los_probability(d2d_m, h_uav_m)
+    elif los_model in ("los", "nlos"):
+        los = np.full(shape, los_model == "los")
+    else:
+        los = np.asarray(los_probability(d2d_m, h_uav_m)) >= 0.5
+    if los_model == "expected":
+        p = los_probability(d2d_m, h_uav_m)
+        pl = (p * pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, True)
+              + (1.0 - p) * pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, False))
+    else:
+        pl = pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, los)
+    los = np.broadcast_to(los, shape)
+    if shadowing:
+        z = np.where(los, shadow_los, shadow_nlos)
+        pl = pl + z * shadowing_std_db(h_uav_m, los)
+    return _out(np.broadcast_to(pl, shape)), _out(los)

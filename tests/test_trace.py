@@ -18,9 +18,10 @@ from cosim.trace.writer import TraceWriter
 
 def link_record(**over):
     rec = {
-        "round": 3, "direction": "ul", "uav": 1, "t_send_s": 1.5, "t_deliver_s": 1.88,
-        "airtime_s": 0.38, "payload_bits": 2016, "header_bits": 256, "timed_bits": 2272,
-        "rate_bps": 5305.2, "pathloss_db": 104.1, "snr_db": 3.25, "los": True,
+        "round": 3, "direction": "ul", "uav": 1, "t_send_s": 1.5, "t_start_s": 1.5,
+        "t_deliver_s": 1.88, "airtime_s": 0.38, "payload_bits": 2016, "header_bits": 256,
+        "timed_bits": 2272, "rate_bps": 5305.2, "bandwidth_hz": 5e6, "pathloss_db": 104.1,
+        "snr_db": 3.25, "los": True,
         "tx_power_dbm": 40.0, "max_delay_s": 1.0, "delivered": True, "age_s": 0.38,
         "wall_transport_s": 0.00012, "switch_s": None,
     }
@@ -60,7 +61,7 @@ def test_round_trip_every_channel(tmp_path):
     (t_ul, ul), (t_dl, dl) = out["/link"]
     assert list(ul) == list(LINK_FIELDS)
     assert ul == link_record()
-    # log_time: delivery for a delivered transfer, send + min(airtime, cap) for an aborted one
+    # log_time: delivery for a delivered transfer, send + the cap for an aborted one
     assert t_ul == 1_880_000_000
     assert t_dl == 2_500_000_000
     assert dl["t_deliver_s"] is None and dl["delivered"] is False

@@ -4,9 +4,11 @@ It times every transfer from its bits and the link rate, and keeps the radio's b
 each receiver holds (and so the age of the information it uses) and the energy each UAV's
 links spent, per direction.
 
-One phase (all uplinks of a round, or all downlinks) runs its transfers in parallel, one per
-UAV-helper pair on orthogonal bands (the paper). A transfer of `timed_bits` at rate R takes
-tau = timed_bits / R of airtime; if tau <= max_delay_s it is delivered at t_send + tau,
+One phase (all uplinks of a round, or all downlinks) runs its transfers on the band as
+``radio.access`` says (cosim.link.access): in parallel, one per UAV-helper pair on orthogonal
+bands (the paper) or on equal shares of one band (fdma), or one after another on one band
+(tdma). A transfer of `timed_bits` at rate R (on its share) takes tau = timed_bits / R of
+airtime; if it ends by t_send + max_delay_s (t_send: the phase start) it is delivered then,
 otherwise it is aborted at t_send + max_delay_s and the receiver keeps the copy it holds. The
 phase ends when every transfer is delivered or aborted. The emulator knows nothing of zenoh: a
 delivery callback lets the orchestrator forward the real bytes at the simulated delivery time.
@@ -22,7 +24,8 @@ import numpy as np
 import simpy
 
 import netmodel as nm
-from cosim.link.channel import LinkState
+from cosim.link.access import Access
+from cosim.link.channel import LinkState, channel_state
 from cosim.trace.schemas import LINK_FIELDS
 
 __all__ = ["Transfer", "PhaseResult", "make_transfers", "HeldCopies", "LinkEmulator"]
@@ -54,6 +57,8 @@ class Transfer:
     wall_transport_s: float | None = None
     age_s: float | None = None
     switch_s: float | None = None  # dl: when the UAV's new action takes effect, after t_k
+    bandwidth_hz: float = math.nan  # the band (share) the rate is for; nan: not known
+    t_start_s: float | None = None  # when its airtime began (tdma: its turn); None: never
 
     def record(self) -> dict:
         """The /link trace record (JSON-ready), its fields as cosim.trace.schemas defines them."""
@@ -74,7 +79,8 @@ def _same(x):
 
 
 # the /link fields a Transfer holds in another form than the trace record
-_RECORD_AS = {"pathloss_db": _finite_or_none, "snr_db": _finite_or_none, "los": bool}
+_RECORD_AS = {"pathloss_db": _finite_or_none, "snr_db": _finite_or_none, "los": bool,
+              "bandwidth_hz": _finite_or_none}
 
 
 @dataclass
@@ -102,6 +108,8 @@ def make_transfers(
 ) -> list[Transfer]:
     """One Transfer per UAV (or per listed UAV) with the channel of `link`."""
     uavs = list(range(len(link.rate_bps))) if uavs is None else list(uavs)
+    band = (np.full(len(link.rate_bps), math.nan) if link.bandwidth_hz is None
+            else link.bandwidth_hz)
     out = []
     for i, n in enumerate(uavs):
         pb, hb = int(payload_bits[i]), int(header_bits[i])
@@ -113,23 +121,29 @@ def make_transfers(
                 snr_db=float(link.snr_db[n]), los=bool(link.los[n]),
                 tx_power_dbm=float(tx_power_dbm), max_delay_s=float(max_delay_s),
                 payload=payloads[i] if payloads is not None else b"",
+                bandwidth_hz=float(band[n]),
             )
         )
     return out
 
 
 class LinkEmulator:
-    """Runs phases of parallel transfers on a SimPy clock that only moves forward.
+    """Runs phases of transfers on a SimPy clock that only moves forward.
 
     With ``n`` UAVs and a ``channel`` (``state(positions_m, power_dbm) -> LinkState``) it is
     the run's radio: :meth:`exchange` times one direction's transfers from the channel at the
     UAVs' positions and records what each receiver holds; :meth:`settle` books the age of the
     information used and the energy spent (:attr:`energy_j`, (N, 2): uplink, downlink).
+    ``access`` (cosim.link.access.Access): how a phase shares the band; by default the
+    channel's (a RadioChannel's is its scenario's ``radio.access``), else orthogonal bands.
     """
 
-    def __init__(self, n: int = 0, channel=None, env: simpy.Environment | None = None):
+    def __init__(self, n: int = 0, channel=None, env: simpy.Environment | None = None,
+                 access: Access | None = None):
         self.env = env or simpy.Environment()
         self.channel = channel
+        self.n = n
+        self.access = access or getattr(channel, "access", None) or Access()
         # what the helper holds per UAV ("ul") and what each agent holds ("dl")
         self.held = {d: HeldCopies(n) for d in DIRECTIONS}
         self.energy_j = np.zeros((n, len(DIRECTIONS)))
@@ -143,25 +157,30 @@ class LinkEmulator:
         transfers: list[Transfer],
         on_deliver: Callable[[Transfer], None] | None = None,
     ) -> PhaseResult:
-        """Start every transfer now, advance the clock until all are delivered or aborted.
+        """Send every transfer now, advance the clock until all are delivered or aborted.
 
-        Each transfer is one SimPy timeout of its airtime (tau = timed_bits / rate when
-        tau <= max_delay_s, else the cap); ``on_deliver`` runs at the simulated delivery time,
-        in time order (ties in list order). The phase ends with the last of them.
+        Each transfer is one SimPy timeout: to its delivery (its start in the phase plus
+        tau = timed_bits / rate, when that is within max_delay_s) or to the cap;
+        ``on_deliver`` runs at the simulated delivery time, in time order (ties in list
+        order). The phase ends with the last of them. When each starts is the access's
+        (:meth:`Access.slots`): at once, or (tdma) in turn.
         """
         start = self.now
         if not transfers:
             return PhaseResult(start, start, transfers)
         taus = np.atleast_1d(nm.transfer_time_s(
             [t.timed_bits for t in transfers], [t.rate_bps for t in transfers]))
+        slots = self.access.slots([t.uav for t in transfers], taus.tolist(),
+                                  [t.max_delay_s for t in transfers], transfers[0].round, self.n)
         env = self.env
         events = []
-        for t, tau in zip(transfers, taus.tolist(), strict=True):
+        for t, slot in zip(transfers, slots, strict=True):
             t.t_send_s = start
+            t.t_start_s = None if slot.start_s is None else start + slot.start_s
             # The transfer ends at the earlier of its delivery and the cap (env.any_of in effect).
-            t.delivered = tau <= t.max_delay_s
-            t.airtime_s = tau if t.delivered else t.max_delay_s
-            ev = env.timeout(t.airtime_s, t)
+            t.delivered = slot.delivered
+            t.airtime_s = slot.airtime_s
+            ev = env.timeout(slot.start_s + slot.airtime_s if slot.delivered else t.max_delay_s, t)
             ev.callbacks.append(self._end_of_transfer(on_deliver))
             events.append(ev)
         env.run(until=env.all_of(events))
@@ -183,12 +202,16 @@ class LinkEmulator:
         """One phase of ``direction`` (``"ul"``, ``"dl"``) in round ``round_index``.
 
         ``frames``: {uav: (payload_bits, header_bits, bytes)}, the frames received for the
-        link. The channel is drawn once, at ``positions_m``, for ``tx_power_dbm``. Each
+        link. The channel is drawn once, at ``positions_m``, for ``tx_power_dbm`` on the band
+        each transfer gets (its share: ``Access.share_hz`` of the number of frames). Each
         delivered transfer is handed to ``forward`` at its simulated delivery time, where its
         receiver now holds information made at ``generated_at_s``."""
         uavs = sorted(frames)
+        link = channel_state(self.channel, positions_m, tx_power_dbm,
+                             bandwidth_hz=self.access.share_hz(len(uavs)),
+                             round_index=round_index)
         transfers = make_transfers(
-            direction, round_index, self.channel.state(positions_m, tx_power_dbm),
+            direction, round_index, link,
             [frames[m][0] for m in uavs], [frames[m][1] for m in uavs], tx_power_dbm,
             max_delay_s, timed, uavs=uavs, payloads=[frames[m][2] for m in uavs])
         held = self.held[direction]

@@ -20,7 +20,7 @@ encoding ``json``) on these channels:
 from the start of the episode (t = 0 s is 1970-01-01T00:00:00Z in Foxglove's clock display).
 Wall-clock quantities appear only as fields (``wall_transport_s``). For ``/link``,
 ``publish_time`` is the send time and ``log_time`` the end of the transfer (delivery, or
-``t_send_s + min(airtime_s, max_delay_s)`` for an aborted one), so Foxglove plays a transfer
+``t_send_s + max_delay_s``, the cap, for an aborted one), so Foxglove plays a transfer
 back when its outcome is known. Every other channel uses its ``t_s`` for both.
 
 **Nulls.** JSON has no NaN/Infinity: a non-finite float is written as ``null`` (for example an

@@ -122,12 +122,16 @@ _LINK_SPEC: dict[str, tuple[Any, dict]] = {
                                   "description": "ul: UAV -> helper, dl: helper -> UAV"}),
     "uav": (to_int, _d(_INT, "UAV index n")),
     "t_send_s": (to_float, _d(_NUM, "simulation time the transfer started [s]")),
+    "t_start_s": (to_float, _d(_NUM, "simulation time its airtime began [s]: t_send_s, or in "
+                                     "tdma its turn; null when tdma never served it")),
     "t_deliver_s": (to_float, _d(_NUM, "simulation time of delivery [s]; null when aborted")),
     "airtime_s": (to_float, _d(_NUM, "time on air [s] (up to the cap when aborted)")),
     "payload_bits": (to_int, _d(_INT, "payload bits (what the paper counts)")),
     "header_bits": (to_int, _d(_INT, "wire header bits")),
     "timed_bits": (to_int, _d(_INT, "bits the emulator timed")),
     "rate_bps": (to_float, _d(_NUM, "Shannon rate used [bit/s]")),
+    "bandwidth_hz": (to_float, _d(_NUM, "band the transfer used [Hz]: its share with fdma; "
+                                        "null when the channel has none")),
     "pathloss_db": (to_float, _d(_NUM, "path loss [dB]")),
     "snr_db": (to_float, _d(_NUM, "SNR [dB]")),
     "los": (to_bool, _d(_BOOL, "line of sight for this transfer")),
@@ -290,7 +294,8 @@ CHANNEL_SCHEMAS: dict[str, tuple[str, dict]] = {
 #: switch, a non-finite path loss): the float columns a table of records must coerce, because
 #: a column of Python floats with a None in it is not float64 on its own
 LINK_NULLABLE_FLOAT_FIELDS: tuple[str, ...] = (
-    "t_deliver_s", "pathloss_db", "snr_db", "age_s", "wall_transport_s", "switch_s")
+    "t_deliver_s", "pathloss_db", "snr_db", "age_s", "wall_transport_s", "switch_s",
+    "t_start_s", "bandwidth_hz")
 LINK_FLOAT_FIELDS: tuple[str, ...] = tuple(k for k, (c, _) in _LINK_SPEC.items() if c is to_float)
 LINK_INT_FIELDS: tuple[str, ...] = tuple(k for k, (c, _) in _LINK_SPEC.items() if c is to_int)
 LINK_BOOL_FIELDS: tuple[str, ...] = tuple(k for k, (c, _) in _LINK_SPEC.items() if c is to_bool)

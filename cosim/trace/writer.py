@@ -244,8 +244,10 @@ class TraceWriter:
         else:
             if t_del is not None:
                 raise ValueError("/link record is not delivered but has a t_deliver_s")
-            spent = [x for x in (msg["airtime_s"], msg["max_delay_s"]) if x is not None]
-            end = t_send + (min(spent) if spent else 0.0)
+            # aborted at the cap, which counts from the phase start (t_send_s) even when the
+            # airtime began later (tdma) or never
+            cap = msg["max_delay_s"]
+            end = t_send + (cap if cap is not None else (msg["airtime_s"] or 0.0))
         self._write(TOPIC_LINK, msg, _ns(end, "link end time"), _ns(t_send, "t_send_s"))
 
     def round(self, record: Mapping[str, Any]) -> None:
