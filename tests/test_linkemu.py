@@ -5,6 +5,7 @@ import pytest
 
 import netmodel as nm
 from cosim import scenario as S
+from cosim.link.access import Access
 from cosim.link.channel import FixedRateChannel, RadioChannel
 from cosim.link.emulator import HeldCopies, LinkEmulator, make_transfers
 
@@ -111,3 +112,22 @@ def test_the_emulator_keeps_the_radio_books_ages_and_energy_per_uav_and_directio
     assert dl[0].age_s == pytest.approx(0.1)
     # 30 dBm = 1 W on the uplink, 20 dBm = 0.1 W on the downlink; an abort spends the cap
     np.testing.assert_allclose(emu.energy_j, [[0.4, 0.1 * 0.1], [0.2 + 0.5, 0.0]])
+
+
+class _TwoArgChannel:
+    """A channel of the old protocol, state(positions_m, power_dbm) only."""
+
+    def state(self, positions_m, power_dbm):
+        return FixedRateChannel(10_000).state(positions_m, power_dbm)
+
+
+def test_a_channel_without_a_band_serves_orthogonal_access_only():
+    frames = {0: (1000, 0, b"")}
+    emu = LinkEmulator(1, _TwoArgChannel())
+    (t,) = emu.exchange("ul", 0, np.zeros((1, 2)), frames, 30.0, 0.5, "payload", 0.0)
+    assert t.t_deliver_s == pytest.approx(0.1) and t.record()["bandwidth_hz"] is None
+    shared = LinkEmulator(1, _TwoArgChannel(), access=Access("fdma", bandwidth_hz=1e6))
+    with pytest.raises(ValueError, match="orthogonal access only"):
+        shared.exchange("ul", 0, np.zeros((1, 2)), frames, 30.0, 0.5, "payload", 0.0)
+    with pytest.raises(ValueError, match="orthogonal access only"):
+        FixedRateChannel(10_000).state(np.zeros((1, 2)), 30.0, bandwidth_hz=1e6)

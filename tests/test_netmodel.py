@@ -1,5 +1,7 @@
 """netmodel against values computed by hand from TR 36.777 / TR 38.901, plus properties."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -182,3 +184,34 @@ def test_scalar_equals_array():
     assert np.isscalar(nm.pathloss_db(100.0, 50.0))
     grid = nm.pathloss_db(d[:, None], h[None, :])
     assert grid.shape == (4, 4)
+
+
+def test_consistent_pathloss_from_given_variables_by_hand():
+    # d2D = 1000 m, h = 50 m: P_LoS = 0.141620, LoS 101.129574 dB, NLoS 129.294598 dB
+    # (above); sigma LoS = max(5 e^-0.5, 2) = 3.032653 dB, NLoS 8 dB.
+    # probabilistic: Phi(-1.2816) = 0.100 < P_LoS -> LoS: 101.129574 + 3.032653 * 1.0
+    #   = 104.162227; Phi(-0.8416) = 0.200 >= P_LoS -> NLoS: 129.294598 + 8 * (-0.5)
+    #   = 125.294598 (the NLoS variable, not the LoS one)
+    pl, los = nm.consistent_pathloss_db(
+        "probabilistic", [1000.0, 1000.0], 50.0, shadowing=True, los_gauss=[-1.2816, -0.8416],
+        shadow_los=[1.0, 1.0], shadow_nlos=[-0.5, -0.5])
+    assert list(los) == [True, False]
+    assert pl == pytest.approx([104.162227, 125.294598], abs=0.01)
+    # expected: 0.141620 * 101.129574 + 0.858380 * 129.294598 = 125.305814, state NLoS
+    # (P_LoS < 0.5), shadowing 8 * (-0.5): 121.305814; the LoS Gaussian plays no part
+    for g in (-3.0, 3.0):
+        pl, los = nm.consistent_pathloss_db("expected", 1000.0, 50.0, shadowing=True,
+                                            los_gauss=g, shadow_los=1.0, shadow_nlos=-0.5)
+        assert pl == pytest.approx(121.305814, abs=0.01) and not los
+    # fixed states, no shadowing: the TR formulas
+    assert nm.consistent_pathloss_db("nlos", 1000.0, 50.0, los_gauss=0.0, shadow_los=1.0,
+                                     shadow_nlos=1.0)[0] == pytest.approx(129.294598, abs=0.01)
+
+
+def test_gudmundson_rho_and_normal_cdf():
+    assert nm.gudmundson_rho([0.0, 10.0, 26.0], [10.0, 10.0, 13.0]) == pytest.approx(
+        [1.0, math.exp(-1.0), math.exp(-2.0)])
+    assert nm.normal_cdf([-1.959964, 0.0, 1.0]) == pytest.approx([0.025, 0.5, 0.841345],
+                                                                 abs=1e-6)
+    with pytest.raises(ValueError):
+        nm.gudmundson_rho(-1.0, 10.0)
