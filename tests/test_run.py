@@ -4,6 +4,7 @@ the dtype knob, transport-independent physics, and user errors (exit 2). Sweeps:
 from __future__ import annotations
 
 import json
+import time
 
 import pandas as pd
 import pytest
@@ -126,6 +127,7 @@ def test_ctrl_c_keeps_completed_episodes_and_finishes_the_trace(tmp_path, policy
     assert set(pd.read_parquet(tmp_path / "messages.parquet")["episode"]) == {0}
     man = json.loads((tmp_path / "manifest.json").read_text())
     assert man["interrupted"] is True and man["episodes_completed"] == 1
+    assert not (tmp_path / "complete.json").exists()  # the folder says it is partial
     md = read_metadata(tmp_path / "traces" / "episode_001.mcap")["uav-cosim"]
     assert md["interrupted"] == "true"
     assert len(read_trace(tmp_path / "traces" / "episode_001.mcap", "/round")["/round"]) == 6
@@ -205,6 +207,64 @@ def test_listen_writes_the_access_file_an_observer_needs(tmp_path, policy_file, 
 
 
 # ---------------------------------------------------------------------------- output folders
+def test_an_interrupted_run_is_never_taken_for_a_complete_one(tmp_path, policy_file, capsys):
+    """SIGINT to a real `cosim run`: the episodes done are written, but not the completion
+    marker (written last, on a finished run only); `cosim report` refuses the folder in one
+    line (exit 2), and a rerun into it names it unfinished. A finished run has the marker."""
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", SMOKE, "--out", str(out), "--episodes", "500",
+         "--policy", policy_file, "--quiet", "--no-sweep", "--transport", "direct"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(out.glob("traces/*.mcap")) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the first episode is flying
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert (out / "episodes.csv").exists() and (out / "manifest.json").exists()
+    assert not (out / "complete.json").exists()
+    assert main(["report", str(out), "--no-rollouts"]) == 2
+    line = capsys.readouterr().err.strip()
+    assert "\n" not in line and line.startswith(f"cosim report: error: {out}: the run did not "
+                                                 "finish (no complete.json: interrupted after")
+    assert "files are partial" in line
+    common = ["run", SMOKE, "--out", str(out), "--policy", policy_file, "--quiet",
+              "--no-sweep", "--episodes", "1", "--no-trace"]
+    assert main(common) == 2
+    line = capsys.readouterr().err.strip()
+    assert "--out: holds an unfinished run (no complete.json" in line and "--force" in line
+    assert main([*common, "--force"]) == 0
+    marker = json.loads((out / "complete.json").read_text())
+    assert marker["complete"] is True and marker["episodes"] == 1
+
+
+def test_a_run_that_fails_midway_is_not_marked_complete(tmp_path, policy_file, capsys):
+    from cosim.jobs.run import run_scenario
+    from cosim.runtime.runtime import RuntimeOptions
+
+    def fail(info):
+        if info.episode == 1:
+            raise OSError(28, "No space left on device")  # as a full disk would
+
+    with pytest.raises(OSError):
+        run_scenario(S.load(SMOKE), tmp_path / "run", episodes=3, policy_path=policy_file,
+                     progress=False, trace=False, options=RuntimeOptions(transport="direct"),
+                     on_round=fail)
+    assert len(pd.read_csv(tmp_path / "run" / "episodes.csv")) == 1
+    assert not (tmp_path / "run" / "complete.json").exists()
+    assert main(["report", str(tmp_path / "run"), "--no-rollouts"]) == 2
+    assert "the run did not finish" in capsys.readouterr().err
+
+
 def test_a_run_never_writes_over_another_folder(tmp_path, policy_file, capsys):
     """A run starts only in a new or empty folder; --force replaces an earlier uav-cosim output
     whole (no stale trace of a longer run is left), and never empties a foreign folder."""

@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 from cosim.errors import UserError
-from cosim.jobs.sweep import plan, run_sweep
+from cosim.jobs.sweep import CELL_MARKER, plan, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 # Columns that measure the wall clock, not the simulation: they differ run to run.
@@ -70,7 +70,7 @@ def test_interrupted_sweep_resumes_to_the_same_table(tmp_path, smoke_policies, s
     with pytest.raises(Stop):
         run_sweep(smoke_scenario(), tmp_path / "cut", options=options(smoke_policies), jobs=1,
                   progress=stop_after_first_cell)
-    finished = [p for p in (tmp_path / "cut" / "cells").iterdir() if (p / "cell.json").exists()]
+    finished = [p for p in (tmp_path / "cut" / "cells").iterdir() if (p / CELL_MARKER).exists()]
     assert len(finished) == 1  # the finished cell survived the interrupt
     again = run_sweep(smoke_scenario(), tmp_path / "cut", options=options(smoke_policies), jobs=1,
                       resume=True)
@@ -175,7 +175,6 @@ def _finished_folder(out, scn, opts):
 
     from cosim.atomic import write_json_atomic
     from cosim.jobs.manifest import sweep_manifest
-    from cosim.jobs.sweep import CELL_MARKER
 
     cells = plan(scn)
     for c in cells:

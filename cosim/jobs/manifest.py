@@ -18,8 +18,28 @@ from typing import Any
 
 from cosim.provenance import command_line, git_revision, versions
 
-__all__ = ["ABSENT", "EPISODE_SEED_RULE", "differences", "file_sha256", "run_manifest",
-           "sweep_configuration", "sweep_manifest", "training_manifest"]
+__all__ = ["ABSENT", "COMPLETE", "EPISODE_SEED_RULE", "differences", "file_sha256",
+           "is_complete", "mark_complete", "run_manifest", "sweep_configuration",
+           "sweep_manifest", "training_manifest"]
+
+# The completion marker of a run folder (a `cosim run` or a sweep's cell): written last,
+# atomically, once every other file of the folder is in place. A folder without it is partial
+# (interrupted, failed, or a disk that filled up), whatever else it holds.
+COMPLETE = "complete.json"
+_LEGACY_CELL_MARKER = "cell.json"  # what sweep cells were marked with before
+
+
+def mark_complete(folder: str | Path, info: dict[str, Any]) -> None:
+    """Mark ``folder`` complete; call it after every other file of the folder is written."""
+    from cosim.atomic import write_json_atomic
+
+    write_json_atomic(Path(folder) / COMPLETE, {"complete": True, **info,
+                                                "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S")})
+
+
+def is_complete(folder: str | Path) -> bool:
+    folder = Path(folder)
+    return (folder / COMPLETE).is_file() or (folder / _LEGACY_CELL_MARKER).is_file()
 
 EPISODE_SEED_RULE = "numpy SeedSequence([scenario.seed, episode]).generate_state(1)"
 

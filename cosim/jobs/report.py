@@ -52,6 +52,7 @@ from cosim.jobs.figures import (  # noqa: F401  (re-exported: the report's publi
     fig_versus,
     seed_bands,
 )
+from cosim.jobs.manifest import COMPLETE, is_complete
 from cosim.jobs.value import (  # noqa: F401
     VALUE_EPISODES,
     cosim_ablation_table,
@@ -85,16 +86,32 @@ def _cell_ablation(folder: Path) -> str:
     return str((scn.get("message") or {}).get("ablation", "perfect"))
 
 
+def _how_far(root: Path) -> str:
+    """", interrupted after 2 of 5 episodes" from a run's manifest, where it says so."""
+    try:
+        man = json.loads((root / "manifest.json").read_text())
+        done, asked = int(man["episodes_completed"]), int(man["episodes_requested"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return ""
+    return f": {'interrupted' if man.get('interrupted') else 'stopped'} after {done} of {asked} " \
+           "episodes"
+
+
 def load_run(root: str | Path) -> RunData:
     """Episodes and messages of a run folder or a sweep folder (cells/*); each episode's
     `ablation` column is the `message.ablation` of its cell."""
     root = Path(root)
     if not root.is_dir():
         raise UserError(str(root), "not a run or sweep folder")
-    cells = sorted(p for p in (root / "cells").glob("*") if (p / "episodes.csv").exists())
+    cells = sorted(p for p in (root / "cells").glob("*")
+                   if (p / "episodes.csv").exists() and is_complete(p))
     folders = cells or ([root] if (root / "episodes.csv").exists() else [])
     if not folders:
         raise UserError(str(root), f"no episodes.csv here or in {root / 'cells'}/*")
+    if not cells and not is_complete(root):
+        raise UserError(str(root), f"the run did not finish (no {COMPLETE}{_how_far(root)}), so "
+                                   "its files are partial; run it again (--force replaces "
+                                   "the folder)")
     episodes, messages = [], []
     for folder in folders:
         ep = pd.read_csv(folder / "episodes.csv")

@@ -10,6 +10,8 @@ Output directory (every file written atomically)::
     manifest.json       scenario (hash + resolved), method, policy + sha256, seeds, versions,
                         git revision, command line, wall time
     report.md           the headline table
+    complete.json       written last, once every episode ran and every file above is in place:
+                        a folder without it is partial (`cosim report` refuses it)
 
 Ctrl-C finishes the trace of the episode in flight (marked interrupted) and writes the outputs
 of the episodes completed so far.
@@ -18,6 +20,7 @@ of the episodes completed so far.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from datetime import datetime, timezone
@@ -33,7 +36,7 @@ from cosim.atomic import (
     write_text_atomic,
 )
 from cosim.errors import UserError
-from cosim.jobs.manifest import run_manifest
+from cosim.jobs.manifest import COMPLETE, is_complete, mark_complete, run_manifest
 from cosim.jobs.outdir import claim_output_folder
 from cosim.jobs.progress import RunProgress
 from cosim.net.auth import write_access
@@ -207,6 +210,7 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     episodes = int(scn.evaluation.episodes if episodes is None else episodes)
     if episodes < 1:
         raise UserError("--episodes", "must be >= 1", episodes)
+    _refuse_unfinished(Path(out), force)
     out = claim_output_folder(out, force=force)
     if trace:
         (out / "traces").mkdir(exist_ok=True)
@@ -239,7 +243,24 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
         write_outputs(out, scn, results, manifest)
     if interrupted:
         raise KeyboardInterrupt
+    mark_complete(out, {"episodes": len(results), "scenario_hash": scn.short_hash()})
     return results
+
+
+def _refuse_unfinished(out: Path, force: bool) -> None:
+    """A folder that holds a run that never finished (no completion marker) is named as such:
+    its files are partial, and only --force replaces them."""
+    if force or is_complete(out):
+        return
+    try:
+        tool = json.loads((out / "manifest.json").read_text()).get("tool")
+    except (OSError, ValueError, AttributeError):
+        return  # no run's manifest: claim_output_folder says what the folder holds
+    if tool != "uav-cosim run":
+        return
+    raise UserError("--out", f"holds an unfinished run (no {COMPLETE}: it was interrupted or "
+                             "failed, so its files are partial); pass --force to replace it "
+                             "whole, or choose another folder", str(out))
 
 
 def _chain(*fns):

@@ -31,11 +31,19 @@ from cosim import scenario as scn_mod
 from cosim.atomic import write_json_atomic, write_parquet_atomic, write_text_atomic
 from cosim.dotted import parse_assignment
 from cosim.errors import UserError
-from cosim.jobs.manifest import ABSENT, differences, sweep_configuration, sweep_manifest
+from cosim.jobs.manifest import (
+    ABSENT,
+    COMPLETE,
+    differences,
+    is_complete,
+    mark_complete,
+    sweep_configuration,
+    sweep_manifest,
+)
 from cosim.jobs.outdir import claim_output_folder
 from cosim.jobs.workers import LocalWorkers
 
-CELL_MARKER = "cell.json"
+CELL_MARKER = COMPLETE  # a cell is a run folder: the same completion marker
 
 
 @dataclass(frozen=True)
@@ -140,12 +148,13 @@ def _store_cell(out: Path, cell: Cell, result: dict[str, Any]) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=f".{cell.cell_id}.tmp-", dir=cells))
     try:
         for rel, data in result["files"].items():
+            if rel == CELL_MARKER:  # the run's own marker: the cell's is written last
+                continue
             path = tmp / rel
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(data)
-        marker = {"cell_id": cell.cell_id, "index": cell.index, "overrides": cell.overrides,
-                  "wall_s": result["wall_s"], "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        (tmp / CELL_MARKER).write_text(json.dumps(marker, indent=2, default=str))
+        mark_complete(tmp, {"cell_id": cell.cell_id, "index": cell.index,
+                            "overrides": cell.overrides, "wall_s": result["wall_s"]})
         final = cells / cell.cell_id
         if final.exists():  # an unfinished leftover (no marker): replace it
             shutil.rmtree(final)
@@ -157,7 +166,7 @@ def _store_cell(out: Path, cell: Cell, result: dict[str, Any]) -> None:
 
 
 def is_finished(out: Path, cell: Cell) -> bool:
-    return (out / "cells" / cell.cell_id / CELL_MARKER).exists()
+    return is_complete(out / "cells" / cell.cell_id)
 
 
 # ---------------------------------------------------------------------------- backends
