@@ -20,6 +20,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from cosim import cli_parsers as parsers
 from cosim import scenario as scn_mod
 from cosim import scenario_docs
 from cosim.dotted import refuse_swept
@@ -154,50 +155,6 @@ def _check_method(method: str, scn: scn_mod.Scenario) -> str:
     return method
 
 
-def _add_train_parsers(sub) -> None:
-    p = sub.add_parser("train", help="train a method with multi-agent SAC (perfect channel)")
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
-    p.add_argument("--method", default=None, metavar="M",
-                   help="none, vanilla, mhaK or ishaK (default: the scenario's method)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument("--episodes", type=int, default=None, metavar="E",
-                   help="total episodes (default: training.episodes)")
-    p.add_argument("--seed", type=int, default=None, metavar="S",
-                   help="seed (default: the scenario's seed)")
-    p.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.pt")
-    p.add_argument("--threads", type=int, default=None, metavar="T",
-                   help="torch threads (default: training.threads; 0 = all cores)")
-    p.add_argument("--time-budget", type=float, default=None, metavar="MINUTES",
-                   help="stop cleanly once training has run this long (wall time, counting "
-                        "resumed runs); the checkpoint and policy_best.pt are kept")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a dotted scenario key (repeatable)")
-    p.set_defaults(func=cmd_train)
-
-    p = sub.add_parser("evaluate", help="evaluate a policy under a perfect channel")
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
-    p.add_argument("--method", default=None, metavar="M",
-                   help="none, vanilla, mhaK or ishaK (default: the scenario's method)")
-    p.add_argument("--policy", default=None, metavar="PATH",
-                   help="policy file (default: the shipped policy of the scenario and method)")
-    p.add_argument("--messages", default=None, choices=("perfect", "zero", "frozen", "shuffled"),
-                   help="what the heads read in place of the helper's message (default: "
-                        "message.ablation of the scenario, normally perfect)")
-    p.add_argument("--compare", default=None, choices=("perfect", "zero", "frozen", "shuffled"),
-                   metavar="ABLATION",
-                   help="also fly the same starts with this ablation and print the paired "
-                        "differences with 95 %% intervals")
-    p.add_argument("--episodes", type=int, default=None, metavar="K",
-                   help="held-out start configurations (default: evaluation.episodes)")
-    p.add_argument("--seed", type=int, default=None, metavar="S",
-                   help="seed of the held-out starts (default: the scenario's seed)")
-    p.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (1)")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a dotted scenario key (repeatable)")
-    p.set_defaults(func=cmd_evaluate)
-
-
 # ---------------------------------------------------------------------------- run
 _SWEEP_ONLY = ("resume", "only", "jobs", "policy_dir", "backend", "no_report")
 
@@ -308,68 +265,6 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
     return 0
 
 
-def _add_run_parser(sub) -> None:
-    p = sub.add_parser(
-        "run", help="fly a scenario over the emulated links (nodes on zenoh) and write traces",
-        description="Fly a scenario with the shipped policy of its method (or --policy): "
-                    "agents and helper as zenoh nodes, every transfer timed by the SimPy link "
-                    "emulator. A sweep block is expanded into cells (run --jobs at a time, "
-                    "locally or on Ray) written to DIR/cells/*, combined in "
-                    "DIR/results.parquet and reported in DIR/report.md; --no-sweep runs the "
-                    "base configuration alone. Each configuration writes episodes.csv, "
-                    "messages.parquet, energy.csv, traces/*.mcap, manifest.json and report.md. "
-                    "Without SCENARIO: the paper's power sweep.")
-    p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=None,
-                   help="scenario YAML file (default: the embedded paper scenario)")
-    p.add_argument("--episodes", type=int, default=None, metavar="K",
-                   help="episodes (default: evaluation.episodes)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a dotted key (repeatable), e.g. --set method=isha1; a key "
-                        "the sweep block sets is refused (use --only KEY=VALUE or --no-sweep)")
-    p.add_argument("--policy", default=None, metavar="PATH",
-                   help="policy file (default: the shipped policy of the scenario's method)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    g = p.add_argument_group("single run")
-    g.add_argument("--no-sweep", action="store_true",
-                   help="run the base configuration only, not the cells of the sweep block")
-    g = p.add_argument_group("sweep")
-    g.add_argument("--jobs", type=int, default=None, metavar="J",
-                   help="sweep cells run in parallel (default: the number of CPUs)")
-    g.add_argument("--backend", choices=("local", "ray"), default=None,
-                   help="sweep cells as local processes or as Ray tasks (default: local)")
-    g.add_argument("--address", default=None, metavar="ADDR",
-                   help="Ray cluster address (default: start a local Ray)")
-    g.add_argument("--resume", action="store_true",
-                   help="continue a sweep in DIR: skip finished cells, rerun unfinished ones")
-    g.add_argument("--only", action="append", default=[], metavar="KEY=VALUE",
-                   help="keep only the sweep cells with this value (repeatable)")
-    g.add_argument("--policy-dir", default=None, metavar="DIR",
-                   help="<method>.pt policy files to use instead of the shipped ones")
-    g = p.add_argument_group("transport")
-    g.add_argument("--transport", choices=("zenoh", "direct"), default="zenoh",
-                   help="direct: call the nodes without zenoh (same physics; for comparisons)")
-    g.add_argument("--processes", action="store_true",
-                   help="agent and helper nodes as separate OS processes")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447) so an outside zenoh "
-                        "client can observe the run; it must show the user and password the "
-                        "run writes to DIR/access.json (owner-readable); loopback only unless "
-                        "given")
-    g.add_argument("--listen-insecure", action="append", default=[], metavar="ENDPOINT",
-                   help="like --listen, but any session may join without credentials (trusted "
-                        "networks only)")
-    g = p.add_argument_group("outputs")
-    g.add_argument("--out", default=None, metavar="DIR",
-                   help="output directory (default: results/<scenario>-<date>-<time>)")
-    g.add_argument("--force", action="store_true",
-                   help="replace DIR whole when it holds an earlier uav-cosim run or sweep (a "
-                        "folder that is not empty is refused otherwise)")
-    g.add_argument("--no-trace", action="store_true", help="do not write MCAP traces")
-    g.add_argument("--no-report", action="store_true",
-                   help="sweep: do not write report.md / report.html at the end")
-    p.set_defaults(func=cmd_run)
-
-
 # ---------------------------------------------------------------------------- report
 def cmd_report(args) -> int:
     from cosim.jobs.report import build_report
@@ -380,23 +275,6 @@ def cmd_report(args) -> int:
                       value_episodes=args.value_episodes, policy_dir=args.policy_dir)
     print(f"cosim report: {md} and {md.with_suffix('.html')} (figures in {md.parent / 'report'})")
     return 0
-
-
-def add_report_parser(sub) -> None:
-    p = sub.add_parser("report", help="tables and the paper's figures from a run or sweep folder")
-    p.add_argument("dir", metavar="DIR", help="a `cosim run` output folder (single run or sweep)")
-    p.add_argument("--training", metavar="DIR", default=None,
-                   help="training folder(s) for Fig. 4 (default: the shipped policies' logs)")
-    p.add_argument("--no-rollouts", action="store_true",
-                   help="skip Fig. 5 / Fig. 3 and the value of communication (episodes of the "
-                        "shipped policies)")
-    p.add_argument("--value-episodes", type=int, default=None, metavar="K",
-                   help="held-out starts per method and message ablation in the value of "
-                        "communication section (default 100; 0 skips it)")
-    p.add_argument("--policy-dir", default=None, metavar="DIR",
-                   help="policy files <method>.pt for the rollouts and the value of "
-                        "communication (default: those the run used, else the shipped ones)")
-    p.set_defaults(func=cmd_report)
 
 
 # ---------------------------------------------------------------------------- parser
@@ -431,10 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="methods (default: vanilla mha3 isha3 isha1; any mhaK / ishaK)",
     )
     p.set_defaults(func=cmd_table)
-    _add_run_parser(sub)
-
-    _add_train_parsers(sub)
-    add_report_parser(sub)
+    parsers.add_run_parser(sub, cmd_run)
+    parsers.add_train_parsers(sub, cmd_train, cmd_evaluate)
+    parsers.add_report_parser(sub, cmd_report)
     return parser
 
 
