@@ -180,6 +180,7 @@ def _refuse_conflicts(args) -> None:
     if args.listen and args.listen_insecure:
         raise UserError("--listen", "cannot be combined with --listen-insecure (one hub: either "
                                     "every session shows the run's credentials or none does)")
+    _refuse_bad_wait(args)
     if args.force and args.resume:
         raise UserError("--force", "cannot be combined with --resume (replace the folder, or "
                                    "continue the sweep in it)")
@@ -191,6 +192,22 @@ def _refuse_conflicts(args) -> None:
             if value is not None and value is not False and value != []:
                 raise UserError(_flag(dest), "applies to sweeps; --no-sweep runs the base "
                                              "configuration alone")
+
+
+def _refuse_bad_wait(args) -> None:
+    """--wait-observers K (K >= 1) needs an endpoint observers can join; its timeout > 0."""
+    k, t = args.wait_observers, args.wait_observers_timeout
+    if t is not None and k is None:
+        raise UserError("--wait-observers-timeout", "applies to --wait-observers only", t)
+    if k is None:
+        return
+    if k < 1:
+        raise UserError("--wait-observers", "must be >= 1", k)
+    if t is not None and not (0 < t < float("inf")):
+        raise UserError("--wait-observers-timeout", "must be a number of seconds > 0", t)
+    if not (args.listen or args.listen_insecure):
+        raise UserError("--wait-observers", "needs --listen ENDPOINT (or --listen-insecure): "
+                                            "the observers join the run there")
 
 
 def cmd_run(args) -> int:
@@ -209,14 +226,20 @@ def cmd_run(args) -> int:
 
 
 def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
-    from cosim.jobs.run import RuntimeOptions, run_scenario
+    from cosim.jobs.run import ObserversMissing, RuntimeOptions, run_scenario
 
     options = RuntimeOptions(transport=args.transport, processes=args.processes,
                              listen=tuple(args.listen or args.listen_insecure or ()),
                              listen_insecure=bool(args.listen_insecure))
-    results = run_scenario(scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
-                           options=options, trace=not args.no_trace, source=source,
-                           progress=not args.quiet, force=args.force)
+    try:
+        results = run_scenario(
+            scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
+            options=options, trace=not args.no_trace, source=source, progress=not args.quiet,
+            force=args.force, wait_observers=args.wait_observers or 0,
+            wait_observers_timeout_s=args.wait_observers_timeout or 30.0)
+    except ObserversMissing as exc:
+        print(f"cosim run: error: {exc}", file=sys.stderr)
+        return 1
     print(f"cosim run: {len(results)} episode(s) -> {args.out} "
           f"(episodes.csv, messages.parquet, energy.csv, manifest.json, report.md"
           + (", traces/" if not args.no_trace else "") + ")")
@@ -229,9 +252,9 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
     from cosim.jobs.sweep import plan, run_sweep
     from cosim.provenance import command_line
 
-    if args.processes or args.listen or args.listen_insecure:
-        raise UserError("--processes / --listen", "run one cell at a time (add --no-sweep or "
-                        "--only) to attach node processes or observers")
+    if args.processes or args.listen or args.listen_insecure or args.wait_observers:
+        raise UserError("--processes / --listen / --wait-observers", "run one cell at a time "
+                        "(add --no-sweep or --only) to attach node processes or observers")
     if args.policy and len({c.scenario.method for c in plan(scn, args.only)}) > 1:
         raise UserError("--policy", "one file cannot serve several methods; use --policy-dir")
     options = {

@@ -56,6 +56,12 @@ def add_run_parser(sub, handler) -> None:
     g.add_argument("--listen-insecure", action="append", default=[], metavar="ENDPOINT",
                    help="like --listen, but any session may join without credentials (trusted "
                         "networks only)")
+    g.add_argument("--wait-observers", type=int, default=None, metavar="K",
+                   help="with --listen: before the first round, wait until K outside observers "
+                        "hold a liveliness token on uavcosim/<run id>/observer/<name> (declared "
+                        "once subscribed), so they see RESET and round 0")
+    g.add_argument("--wait-observers-timeout", type=float, default=None, metavar="S",
+                   help="how long --wait-observers waits (default 30 s); then exit 1")
     g = p.add_argument_group("outputs")
     g.add_argument("--out", default=None, metavar="DIR",
                    help="output directory (default: results/<scenario>-<date>-<time>)")

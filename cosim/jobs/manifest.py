@@ -60,10 +60,12 @@ def _scenario(scn, with_sweep: bool = False) -> dict[str, Any]:
 def run_manifest(scn, *, source: str, policy, policy_path: Path, episodes: int,
                  transport: str, listen: Iterable[str], trace: bool,
                  command: list[str] | None, started: datetime, wall_time_s: float,
-                 interrupted: bool) -> dict[str, Any]:
-    """One configuration flown by `cosim run` (the completed episodes are added on writing)."""
+                 interrupted: bool, run_id: str | None = None) -> dict[str, Any]:
+    """One configuration flown by `cosim run` (the completed episodes are added on writing);
+    ``run_id``: the zenoh key root of the run (``uavcosim/<run_id>/``), None before it has one."""
     return {
-        "tool": "uav-cosim run", "scenario_name": scn.name, "scenario_source": source,
+        "tool": "uav-cosim run", "run_id": run_id, "scenario_name": scn.name,
+        "scenario_source": source,
         "scenario_hash": scn.short_hash(), "scenario": _scenario(scn),
         "sweep_expanded": False, "method": scn.method,
         "policy": {"path": str(policy_path), "sha256": file_sha256(policy_path),

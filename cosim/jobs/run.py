@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -44,8 +45,8 @@ from cosim.policy import Policy, load_shipped, shipped_path
 from cosim.runtime import EpisodeResult, Runtime, RuntimeOptions
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
 
-__all__ = ["RuntimeOptions", "run_scenario", "episode_row", "write_outputs", "load_policy",
-           "check_policy", "check_policy_dir"]
+__all__ = ["RuntimeOptions", "ObserversMissing", "run_scenario", "episode_row", "write_outputs",
+           "load_policy", "check_policy", "check_policy_dir"]
 
 EPISODE_COLUMNS = (
     "episode", "method", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz", "scenario_seed", "seed",
@@ -193,18 +194,26 @@ def check_policy_dir(folder: str | Path, methods, option: str = "--policy-dir") 
     return files
 
 
+class ObserversMissing(RuntimeError):
+    """Fewer outside observers than ``--wait-observers`` joined before the deadline."""
+
+
 def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: str | None = None,
                  options: RuntimeOptions | None = None, trace: bool = True,
                  command: list[str] | None = None, progress: bool = True,
                  source: str = "", on_round=None, force: bool = False,
-                 policy_option: str = "--policy") -> list[EpisodeResult]:
+                 policy_option: str = "--policy", wait_observers: int = 0,
+                 wait_observers_timeout_s: float = 30.0) -> list[EpisodeResult]:
     """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``.
 
     ``on_round(RoundInfo)`` is called after every round (after the progress bar). A
     ``KeyboardInterrupt`` (Ctrl-C) finishes the trace in flight, writes the outputs of the
     completed episodes and is re-raised. ``out`` must be new or empty; ``force`` replaces an
     earlier uav-cosim output there (see cosim.jobs.outdir). ``policy_option``: the option
-    that named ``policy_path``, for its errors."""
+    that named ``policy_path``, for its errors. ``wait_observers`` (with ``options.listen``):
+    before the first round, wait up to ``wait_observers_timeout_s`` for that many outside
+    observers (liveliness tokens on ``keys.observer(...)``), else :class:`ObserversMissing`.
+    The manifest, with the run id, is written before the first round."""
     policy, ppath = load_policy(scn, policy_path, policy_option)
     options = options or RuntimeOptions()
     episodes = int(scn.evaluation.episodes if episodes is None else episodes)
@@ -223,10 +232,26 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     results: list[EpisodeResult] = []
     interrupted = False
     bar = RunProgress(episodes, scn.world.horizon_s, enabled=progress)
+    run_id = None
+
+    def manifest_now(interrupted: bool) -> dict:
+        return run_manifest(
+            scn, source=source, policy=policy, policy_path=ppath, episodes=episodes,
+            transport=transport, listen=options.listen, trace=trace, command=command,
+            started=started, wall_time_s=time.perf_counter() - t0, interrupted=interrupted,
+            run_id=run_id)
+
     try:
         with bar, Runtime(scn, policy, policy_path=ppath, options=options) as rt:
+            run_id = rt.run_id
+            write_json_atomic(out / "manifest.json", {**manifest_now(True),
+                                                      "episodes_completed": 0})
             if options.listen:  # what an outside observer needs to join
                 write_access(out / "access.json", rt.locators, rt.run_id, rt.credentials)
+                print(f"cosim run: run id {rt.run_id}; observers join with "
+                      f"{out / 'access.json'}", file=sys.stderr, flush=True)
+            if wait_observers:
+                _await_observers(rt, wait_observers, wait_observers_timeout_s)
             for e in range(episodes):
                 path = out / "traces" / f"episode_{e:03d}.mcap" if trace else None
                 res = rt.run_episode(e, trace_path=path, on_round=_chain(bar.on_round, on_round),
@@ -236,15 +261,21 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        manifest = run_manifest(
-            scn, source=source, policy=policy, policy_path=ppath, episodes=episodes,
-            transport=transport, listen=options.listen, trace=trace, command=command,
-            started=started, wall_time_s=time.perf_counter() - t0, interrupted=interrupted)
-        write_outputs(out, scn, results, manifest)
+        write_outputs(out, scn, results, manifest_now(interrupted))
     if interrupted:
         raise KeyboardInterrupt
     mark_complete(out, {"episodes": len(results), "scenario_hash": scn.short_hash()})
     return results
+
+
+def _await_observers(rt: Runtime, count: int, timeout_s: float) -> None:
+    print(f"cosim run: waiting up to {timeout_s:g} s for {count} observer(s) on run "
+          f"{rt.run_id}", file=sys.stderr, flush=True)
+    seen = rt.wait_observers(count, timeout_s)
+    if seen < count:
+        raise ObserversMissing(
+            f"--wait-observers: {seen} of {count} observer(s) joined run {rt.run_id} within "
+            f"{timeout_s:g} s (--wait-observers-timeout); no round was flown")
 
 
 def _refuse_unfinished(out: Path, force: bool) -> None:

@@ -94,6 +94,11 @@ class Keys:
     def alive(self, node: str = "*") -> str:
         return f"{self.root}/alive/{node if node == '*' else _chunk(node, 'node')}"
 
+    def observer(self, name: str = "*") -> str:
+        """The liveliness token an outside observer declares once it is subscribed (what
+        ``cosim run --wait-observers K`` counts)."""
+        return f"{self.root}/observer/{name if name == '*' else _chunk(name, 'observer')}"
+
     def all(self) -> str:
         return f"{self.root}/**"
 

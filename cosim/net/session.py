@@ -431,3 +431,12 @@ class Liveliness:
         self.close()
 
 
+def liveliness_tokens(session: zenoh.Session, key_expr: str, timeout_s: float = 1.0) -> set[str]:
+    """The keys of the liveliness tokens alive on ``key_expr`` now (as the hub sees them)."""
+    found: set[str] = set()
+    for reply in session.liveliness().get(key_expr, timeout=timeout_s):
+        ok = getattr(reply, "ok", None)
+        if ok is not None:
+            found.add(str(ok.key_expr))
+    return found
+

@@ -184,6 +184,23 @@ class Runtime:
         """Can the helper publish attention scores (then per episode: only when tracing)."""
         return self.options.trace_attention and self.has_scores
 
+    def wait_observers(self, count: int, timeout_s: float) -> int:
+        """Wait until ``count`` outside observers hold a liveliness token on
+        ``keys.observer(<name>)`` (each declares it once it is subscribed to the run's keys);
+        returns how many there are, which is below ``count`` when ``timeout_s`` passed."""
+        from cosim.net.session import liveliness_tokens
+
+        hub = getattr(self.bus, "hub", None)
+        if hub is None:
+            return 0
+        end = time.perf_counter() + timeout_s
+        while True:
+            seen = len(liveliness_tokens(hub.session, self.keys.observer("*"),
+                                         min(1.0, max(0.1, end - time.perf_counter()))))
+            if seen >= count or time.perf_counter() >= end:
+                return seen
+            time.sleep(0.05)
+
     def node(self, name: str):
         """The node object ``name`` (``uav3``, ``helper``) of an in-process run, else None."""
         return None if self.bus is None else self.bus.node(name)
