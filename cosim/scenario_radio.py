@@ -1,5 +1,6 @@
 """The `radio` section of the scenario schema (cosim.scenario imports it): the channel (TR 36.777
-UMi-AV, LoS model, shadowing, how draws relate across transfers) and the access to the band."""
+UMi-AV, LoS model, shadowing, how draws relate across transfers), the access to the band, and
+packets with erasures and retransmission."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from cosim.schema_types import NO_BOOL, Point2, Positive, Section
+from cosim.schema_types import NO_BOOL, NonNegativeInt, Point2, Positive, Section
 
 __all__ = ["LinkDirection", "RadioConfig"]
 
@@ -60,13 +61,36 @@ class RadioConfig(Section):
     )
     access: Literal["orthogonal", "fdma", "tdma"] = Field(
         "orthogonal", description="orthogonal: each UAV-helper pair its own bandwidth_hz (the "
-        "paper); fdma: bandwidth_hz split equally among the phase's transfers; tdma: the "
-        "phase's transfers on the whole band one after another (order: schedule). Landed UAVs "
-        "take no share; max_delay_s counts from the phase start"
+        "paper); fdma: bandwidth_hz split equally among the phase's transfers, and on the "
+        "downlink the BS power downlink.power_dbm too (one amplifier, constant power spectral "
+        "density: each of K shares gets P_T / K), while each UAV keeps its full uplink power; "
+        "tdma: the phase's transfers on the whole band at full power one after another "
+        "(order: schedule). Landed UAVs take no share; max_delay_s counts from the phase start"
     )
     schedule: Literal["round_robin", "shortest_first"] = Field(
         "round_robin", description="tdma order: round_robin (by UAV index, the first UAV "
         "rotating with the round) or shortest_first (by transfer time on the whole band)"
+    )
+    packet_bytes: NonNegativeInt | None = Field(
+        None, description="packet payload size: a message's timed bits are cut into packets of "
+        "this many bytes (the last one shorter), each erased with probability BLER(SNR) and "
+        "resent until through; delivered when all are, within max_delay_s. 0 or null: off, "
+        "the whole message is one block never erased (the paper)"
+    )
+    packet_header_bytes: NonNegativeInt = Field(
+        0, description="per-packet header on air with packet_bytes (counted in airtime and "
+        "energy, not in timed_bits)"
+    )
+    bler_threshold_db: Annotated[float | Literal["auto"], NO_BOOL] = Field(
+        "auto", description="x0 of the block-error waterfall BLER = 1 / (1 + exp(s (SNR_dB - "
+        "x0))), its 50 % point; auto: the 10 % point at the SNR the Shannon formula needs for "
+        "the packet's spectral efficiency R / B, i.e. x0 = 10 log10(2^(R/B) - 1) - ln 9 / s; "
+        "sent at the Shannon rate of its own SNR, every try is then erased with probability 0.1 "
+        "(the link-adaptation target)"
+    )
+    bler_slope_per_db: Positive = Field(
+        2.0, description="s of the waterfall [1/dB]: BLER falls from 90 % to 10 % over "
+        "2 ln 9 / s dB (2.2 dB at 2)"
     )
     uplink: LinkDirection = LinkDirection(power_dbm=40.0, max_delay_s=0.5)
     downlink: LinkDirection = LinkDirection(power_dbm=30.0, max_delay_s=0.5)

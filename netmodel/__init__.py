@@ -1,4 +1,5 @@
-"""3GPP TR 36.777 UMi-AV radio link model (numpy only; imports nothing of the project)."""
+"""3GPP TR 36.777 UMi-AV radio link model and a packet block-error model (numpy only; imports
+nothing of the project)."""
 
 from .link import (
     LOS_MODELS,
@@ -10,6 +11,15 @@ from .link import (
     rate_bps,
     snr_db,
     transfer_time_s,
+)
+from .packets import (
+    LN9,
+    block_error_rate,
+    packet_tries,
+    required_snr_db,
+    segment_bits,
+    threshold_for_target_db,
+    tries_on_air,
 )
 from .pathloss import (
     AERIAL_MAX_D2D_M,
@@ -29,6 +39,7 @@ from .spatial import (
 
 __all__ = [
     "AERIAL_MAX_D2D_M",
+    "LN9",
     "LOS_DECORR_M",
     "LOS_MODELS",
     "MIN_D2D_M",
@@ -36,6 +47,7 @@ __all__ = [
     "SHADOW_DECORR_NLOS_M",
     "SpatialProcess",
     "airtime_energy_j",
+    "block_error_rate",
     "consistent_pathloss_db",
     "dbm_to_w",
     "gudmundson_rho",
@@ -43,9 +55,14 @@ __all__ = [
     "los_probability",
     "noise_power_dbm",
     "normal_cdf",
+    "packet_tries",
     "pathloss_db",
     "rate_bps",
+    "required_snr_db",
+    "segment_bits",
     "shadowing_std_db",
     "snr_db",
+    "threshold_for_target_db",
     "transfer_time_s",
+    "tries_on_air",
 ]

@@ -131,3 +131,147 @@ def test_a_channel_without_a_band_serves_orthogonal_access_only():
         shared.exchange("ul", 0, np.zeros((1, 2)), frames, 30.0, 0.5, "payload", 0.0)
     with pytest.raises(ValueError, match="orthogonal access only"):
         FixedRateChannel(10_000).state(np.zeros((1, 2)), 30.0, bandwidth_hz=1e6)
+
+
+# ---------------------------------------------------------------------------- packets
+
+from cosim.link.packets import AUTO_BLER, PacketModel  # noqa: E402
+
+# 10 kbit/s; 100-byte packets (800 bit) with a 10-byte header (80 bit). A message of 2000
+# timed bits is 3 packets: 800 + 800 + 400 bit of it, 2240 bit on air with the headers.
+NEVER, ALWAYS = -1000.0, 1000.0  # thresholds that force BLER to 0 and to 1 (SNR 10 dB)
+
+
+def _packet_emu(threshold_db, snr_db=10.0, access=None, rates=10_000, seed=0):
+    model = PacketModel(100, 10, threshold_db, 1.0)
+    ch = FixedRateChannel(rates, bandwidth_hz=1e6, access=access, snr_db=snr_db, packets=model,
+                          packet_rng=np.random.default_rng(seed))
+    return LinkEmulator(len(np.atleast_1d(snr_db)) if np.ndim(snr_db) else 1, ch)
+
+
+def _one(emu, bits=2000, cap=0.5, power=30.0):
+    return emu.exchange("ul", 0, np.zeros((emu.n, 2)), {m: (bits, 0, b"") for m in range(emu.n)},
+                        power, cap, "payload", 0.0)
+
+
+def test_packets_without_erasures_take_the_message_plus_the_headers_by_hand():
+    emu = _packet_emu(NEVER)
+    (t,) = _one(emu)
+    assert (t.packets, t.retransmissions, t.delivered) == (3, 0, True)
+    assert t.airtime_s == pytest.approx(0.224) and t.t_deliver_s == pytest.approx(0.224)
+    assert t.timed_bits == 2000  # the headers go on air, not into timed_bits
+    emu.settle([t], emu.now)
+    assert emu.energy_j[0, 0] == pytest.approx(1.0 * 0.224)  # 30 dBm = 1 W
+    rec = t.record()
+    assert (rec["packets"], rec["retransmissions"]) == (3, 0)
+
+
+def test_packets_always_erased_are_resent_until_the_cap_by_hand():
+    # BLER 1: packet 0 (880 bit = 0.088 s a try) is sent over and over; tries start at
+    # 0, 0.088, ..., 0.44: 6 on air (the 6th cut at 0.5), 5 of them retransmissions.
+    emu = _packet_emu(ALWAYS)
+    (t,) = _one(emu)
+    assert (t.delivered, t.t_deliver_s, t.packets, t.retransmissions) == (False, None, 3, 5)
+    assert t.airtime_s == 0.5 and emu.now == 0.5
+    emu.settle([t], emu.now)
+    assert emu.energy_j[0, 0] == 1.0 * 0.5  # P_T x the cap
+
+
+def test_retransmissions_cost_airtime_and_energy():
+    # BLER 1/2 (threshold at the SNR), one message of 40 full packets (32 000 bit; 880 bit a try
+    # with its header): the airtime is every try's, (packets + retransmissions) x 0.088 s.
+    emu = _packet_emu(10.0, seed=3)
+    (t,) = _one(emu, bits=32_000, cap=100.0, power=40.0)
+    assert t.delivered and t.packets == 40 and t.retransmissions > 10
+    assert t.airtime_s == pytest.approx((40 + t.retransmissions) * 0.088)
+    emu.settle([t], emu.now)
+    assert emu.energy_j[0, 0] == pytest.approx(10.0 * (40 + t.retransmissions) * 0.088)
+    assert emu.energy_j[0, 0] > 10.0 * 40 * 0.088  # more than without erasures
+    # same seed, same tries
+    (again,) = _one(_packet_emu(10.0, seed=3), bits=32_000, cap=100.0, power=40.0)
+    assert again.retransmissions == t.retransmissions
+
+
+@pytest.mark.parametrize("schedule, starts, delivered, retx", [
+    # round robin: UAV 0 (BLER 1) holds the band to the cap; UAV 1 never starts
+    ("round_robin", [0.0, None], [False, False], [5, 0]),
+    # shortest first by airtime without erasures: UAV 1 (1000 bit: 2 packets, 1160 bit =
+    # 0.116 s) first, then UAV 0 from 0.116 (tries of 0.088 s: 5 start before 0.5)
+    ("shortest_first", [0.116, 0.0], [False, True], [4, 0]),
+])
+def test_tdma_a_transfer_keeps_the_band_until_its_message_is_done_or_its_cap(
+        schedule, starts, delivered, retx):
+    emu = _packet_emu(0.0, snr_db=[-1000.0, 1000.0], access=Access("tdma", schedule, 1e6))
+    tr = emu.exchange("ul", 0, np.zeros((2, 2)), {0: (2000, 0, b""), 1: (1000, 0, b"")}, 30.0,
+                      0.5, "payload", 0.0)
+    assert [t.t_start_s for t in tr] == pytest.approx(starts)
+    assert [t.delivered for t in tr] == delivered
+    assert [t.retransmissions for t in tr] == retx
+    assert [t.packets for t in tr] == [3, 2]
+    assert sum(t.airtime_s for t in tr) == pytest.approx(0.5)  # the band busy to the cap
+    assert emu.now == 0.5
+
+
+def _erasure_table(model_radio: dict, n_packets: int = 20_000):
+    """(SNR, model BLER, measured erasure fraction, tries) at three distances on the UL."""
+    r = S.from_dict({"radio": {"packet_bytes": 1, **model_radio}}).radio
+    ch = RadioChannel(r, 50.0, np.random.default_rng(np.random.SeedSequence([21, 1])))
+    emu = LinkEmulator(3, ch)
+    pos = np.array([[900.0, 1000.0], [500.0, 1000.0], [0.0, 1000.0]])  # 100, 500, 1000 m
+    per_round = 1000  # 8000-bit messages: 1000 one-byte packets
+    tr = [t for k in range(n_packets // per_round)
+          for t in emu.exchange("ul", k, pos, {m: (8 * per_round, 0, b"") for m in range(3)},
+                                40.0, 1e9, "payload", emu.now)]
+    rows = []
+    for m in range(3):
+        mine = [t for t in tr if t.uav == m]
+        assert all(t.delivered and t.packets == per_round for t in mine)
+        retx = sum(t.retransmissions for t in mine)
+        snr = mine[0].snr_db
+        thr = r.bler_threshold_db
+        model = AUTO_BLER if thr == "auto" else 1 / (1 + np.exp(r.bler_slope_per_db * (snr - thr)))
+        rows.append((snr, model, retx / (n_packets + retx), n_packets + retx))
+    return rows
+
+
+@pytest.mark.parametrize("model_radio", [
+    {"bler_threshold_db": -20.0, "bler_slope_per_db": 0.3},  # BLER 0.02 / 0.62 / 0.92
+    {},  # auto: 0.1 at every SNR
+])
+def test_the_packet_erasure_rate_matches_the_model_at_three_snrs(model_radio):
+    # every try is a Bernoulli trial with the model's BLER: the erased fraction of the tries is
+    # within the binomial 99 % bound 2.576 sqrt(q (1 - q) / tries)
+    rows = _erasure_table(model_radio)
+    assert [round(s, 1) for s, *_ in rows] == [-7.4, -21.7, -28.1]
+    for _snr, q, measured, tries in rows:
+        assert abs(measured - q) <= 2.576 * np.sqrt(q * (1 - q) / tries)
+
+
+def test_packet_keys_are_checked_and_reach_the_channel():
+    r = S.from_dict({"radio": {"packet_bytes": 125, "packet_header_bytes": 8,
+                               "bler_threshold_db": -3.5, "bler_slope_per_db": 1.5}}).radio
+    ch = RadioChannel(r, 50.0, np.random.default_rng(0))
+    assert ch.packets == PacketModel(125, 8, -3.5, 1.5) and ch.packet_rng is not None
+    off = S.from_dict({}).radio
+    assert (off.packet_bytes, off.packet_header_bytes, off.bler_threshold_db) == (None, 0, "auto")
+    assert not PacketModel.of(off).enabled and not PacketModel(0).enabled
+    assert RadioChannel(off, 50.0, np.random.default_rng(0)).packet_rng is None
+    for key, bad in (("packet_bytes", -1), ("packet_header_bytes", -1),
+                     ("bler_threshold_db", "soft"), ("bler_slope_per_db", 0),
+                     ("packet_bytes", True)):
+        with pytest.raises(S.ScenarioError, match=f"radio.{key}"):
+            S.from_dict({"radio": {key: bad}})
+
+
+def test_packets_leave_the_channel_draws_as_they_were():
+    # probabilistic LoS with shadowing: the same path losses with packets on as off (the
+    # erasures draw from a generator of their own)
+    def losses(radio):
+        r = S.from_dict({"radio": {"los_model": "probabilistic", "shadowing": True, **radio}}).radio
+        emu = LinkEmulator(3, RadioChannel(r, 50.0, np.random.default_rng(
+            np.random.SeedSequence([7, 1]))))
+        pos = np.array([[100.0, 900.0], [600.0, 700.0], [900.0, 990.0]])
+        return [t.pathloss_db for k in range(3) for d in ("ul", "dl")
+                for t in emu.exchange(d, k, pos, {m: (2016, 160, b"") for m in range(3)}, 40.0,
+                                      0.5, "payload+header", emu.now)]
+    assert losses({}) == losses({"packet_bytes": 50, "bler_threshold_db": -30.0})

@@ -215,3 +215,59 @@ def test_gudmundson_rho_and_normal_cdf():
                                                                  abs=1e-6)
     with pytest.raises(ValueError):
         nm.gudmundson_rho(-1.0, 10.0)
+
+
+def test_block_error_waterfall_by_hand():
+    # BLER = 1 / (1 + exp(s (x - x0))), x0 = -5 dB, s = 2 / dB
+    got = nm.block_error_rate([-5.0, -4.0, -6.0, -5.0 + math.log(9) / 2], -5.0, 2.0)
+    want = [0.5, 1 / (1 + math.exp(2)), 1 / (1 + math.exp(-2)), 0.1]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # far out it is exactly 0 or 1, without overflow
+    assert list(nm.block_error_rate([-np.inf, -1e6, 1e6, np.inf], 0.0, 1.0)) == [1, 1, 0, 0]
+    with pytest.raises(ValueError, match="slope"):
+        nm.block_error_rate(0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("snr_db", [-25.0, -4.390747, 7.0])
+def test_the_auto_curve_puts_its_10_percent_point_at_the_shannon_snr(snr_db):
+    # a packet sent at the Shannon rate of its SNR has spectral efficiency log2(1 + snr); the
+    # SNR that efficiency needs is the SNR itself, so the curve through its 10 % point there
+    # erases 10 % at that SNR, whatever the slope
+    eta = math.log2(1 + 10 ** (snr_db / 10))
+    x10 = float(nm.required_snr_db(eta))
+    assert x10 == pytest.approx(snr_db, abs=1e-9)
+    for s in (0.5, 2.0):
+        x0 = nm.threshold_for_target_db(x10, s)
+        assert x0 == pytest.approx(snr_db - math.log(9) / s)
+        assert nm.block_error_rate(snr_db, x0, s) == pytest.approx(0.1, abs=1e-12)
+
+
+def test_segmenting_and_counting_tries_by_hand():
+    np.testing.assert_array_equal(nm.segment_bits(2000, 800, 80), [880, 880, 480])
+    np.testing.assert_array_equal(nm.segment_bits(1600, 800), [800, 800])
+    np.testing.assert_array_equal(nm.segment_bits(0, 800, 80), [80])
+    # packets of 100 / 100 / 50 bit with 2 / 1 / 3 tries at 1000 bit/s: tries start at
+    # 0, 0.1 | 0.2 | 0.3, 0.35, 0.4; all done at 0.45 s
+    bits, tries = np.array([100, 100, 50]), np.array([2, 1, 3])
+    assert nm.tries_on_air(bits, tries, 1000.0, 0.45) == (6, 3)
+    assert nm.tries_on_air(bits, tries, 1000.0, 0.32) == (4, 3)  # cut in the 1st try of pkt 2
+    assert nm.tries_on_air(bits, tries, 1000.0, 0.2) == (2, 1)  # ended just before packet 1
+    assert nm.tries_on_air(bits, tries, 1000.0, 0.0) == (0, 0)
+    assert nm.tries_on_air(bits, tries, 0.0, 0.5) == (1, 1)  # no rate: one try, never done
+    assert nm.tries_on_air(bits, np.array([np.inf, 1, 1]), 1000.0, 0.45) == (5, 1)
+
+
+def test_packet_tries_are_geometric_and_use_one_draw_per_packet():
+    n, q = 200_000, 0.3
+    rng = np.random.default_rng(4)
+    tries = nm.packet_tries(rng, q, n)
+    # P(tries > k) = q^k: the mean is 1 / (1 - q), the share of first tries erased is q
+    assert tries.mean() == pytest.approx(1 / (1 - q), rel=4 * math.sqrt(q) / math.sqrt(n))
+    assert np.mean(tries > 1) == pytest.approx(q, abs=4 * math.sqrt(q * (1 - q) / n))
+    assert np.mean(tries > 2) == pytest.approx(q * q, abs=4 * math.sqrt(q * q / n))
+    # one uniform per packet, whatever the BLER: the next draw is the same
+    for bler in (0.0, 0.5, 1.0):
+        r = np.random.default_rng(9)
+        nm.packet_tries(r, bler, 7)
+        assert r.random() == np.random.default_rng(9).random(8)[-1]
+    assert list(nm.packet_tries(np.random.default_rng(0), 1.0, 2)) == [np.inf, np.inf]

@@ -76,6 +76,46 @@ def test_fdma_shannon_rate_on_the_share_by_hand():
                                                          rel=1e-5)
 
 
+def test_fdma_downlink_splits_the_bs_power_over_the_shares_by_hand():
+    # One BS amplifier: downlink.power_dbm = 30 dBm (1 W) is the total over the 3 shares of
+    # 7.5 MHz: 1/3 W = 30 - 10 log10 3 = 25.228787 dBm on each 2.5 MHz share (P_N b =
+    # -36.020600 dBm). The power spectral density stays 1 W / 7.5 MHz, so each share's SNR is
+    # the whole band's at full power, and each rate is a third of what one UAV alone would get.
+    # UAV 0 (d2D 100 m, 80.411347 dB): SNR = 25.228787 - 80.411347 + 36.020600 = -19.161960 dB
+    #   (0.0121284147); R = 2.5e6 log2(1.0121284147) = 43 480.862 bit/s; alone on 7.5 MHz at
+    #   30 dBm: 130 442.586 = 3 R. (Full power on the share would give -14.390747 dB.)
+    #   2176 bit: 0.050045006 s; energy 1/3 W x that = 0.016681669 J.
+    # UAVs 1, 2 (d2D 1000 m, 101.129574 dB): SNR = -39.880187 dB (1.02797206e-4);
+    #   R = 370.743492 bit/s. UAV 1, 672 bit: 1.812574 s, delivered; UAV 2, 2016 bit: 5.4377 s
+    #   > cap 2 s, aborted at 2 s with 1/3 W x 2 s = 0.666667 J.
+    r = _radio(access="fdma", bandwidth_hz=7.5e6)
+    emu = LinkEmulator(3, RadioChannel(r, 50.0, np.random.default_rng(0)))
+    pos = np.array([[900.0, 1000.0], [0.0, 1000.0], [1000.0, 0.0]])
+    got = {}
+    tr = emu.exchange("dl", 0, pos, {0: (2176, 0, b""), 1: (672, 0, b""), 2: (2016, 0, b"")},
+                      30.0, 2.0, "payload", 0.0, forward=lambda t: got.setdefault(t.uav, emu.now))
+    assert [t.tx_power_dbm for t in tr] == pytest.approx([25.228787] * 3, abs=1e-6)
+    assert [t.bandwidth_hz for t in tr] == [2.5e6] * 3
+    assert [t.snr_db for t in tr] == pytest.approx([-19.161960, -39.880187, -39.880187],
+                                                    abs=1e-5)
+    assert [t.rate_bps for t in tr] == pytest.approx([43_480.862, 370.743492, 370.743492],
+                                                      rel=1e-6)
+    assert got == pytest.approx({0: 0.050045006, 1: 1.812574}, rel=1e-6)
+    assert [t.delivered for t in tr] == [True, True, False]
+    emu.settle(tr, emu.now)
+    np.testing.assert_allclose(emu.energy_j[:, 1], [0.016681669, 0.604191, 2 / 3], rtol=1e-5)
+    # alone in the phase, UAV 0 gets the whole band and all the power: three times the rate
+    alone = emu.exchange("dl", 1, pos, {0: (2176, 0, b"")}, 30.0, 2.0, "payload", emu.now)
+    assert alone[0].tx_power_dbm == 30.0 and alone[0].snr_db == pytest.approx(-19.161960,
+                                                                              abs=1e-5)
+    assert alone[0].rate_bps == pytest.approx(3 * tr[0].rate_bps, rel=1e-12)
+    # the uplink keeps each UAV's full power on its share (one amplifier per UAV)
+    ul = emu.exchange("ul", 2, pos, _frames({0: 2176, 1: 2176, 2: 2176}), 40.0, 0.5,
+                      "payload", emu.now)
+    assert [t.tx_power_dbm for t in ul] == [40.0] * 3
+    assert ul[0].snr_db == pytest.approx(-4.390747, abs=1e-5)
+
+
 # ---------------------------------------------------------------------------- tdma
 
 # Rates 8 / 16 / 32 kbit/s on the one band and 2000 bit each: airtimes 0.25 / 0.125 / 0.0625 s
@@ -315,3 +355,35 @@ def test_defaults_keep_the_papers_channel_and_its_draws():
             assert got == before[i]
             assert all(t.bandwidth_hz == 5e6 and t.t_start_s == t.t_send_s for t in tr)
             i += 1
+
+
+# ---------------------------------------------------------------------------- packets
+
+
+def test_packets_through_the_runtime_records_and_energy_agree():
+    from cosim.dotted import apply_overrides
+    from cosim.policy import Policy
+    from cosim.runtime import Runtime, RuntimeOptions
+
+    base = S.load(S.builtin_path("smoke")).model_dump(mode="json", exclude={"sweep"})
+    runs = {}
+    for packets in (None, 32):
+        scn = S.from_dict(apply_overrides(base, {
+            "method": "isha1", "radio.access": "fdma", "radio.packet_bytes": packets,
+            "radio.packet_header_bytes": 4}))
+        with Runtime(scn, Policy.fresh("isha1", 3, seed=7),
+                     options=RuntimeOptions(transport="direct")) as rt:
+            runs[packets] = rt.run_episode(0, max_rounds=4)
+    res = runs[32]
+    assert res.records and all(r["packets"] > 1 for r in res.records)
+    assert sum(r["retransmissions"] for r in res.records) > 0  # auto: 10 % of tries erased
+    for d, direction in enumerate(("ul", "dl")):
+        mine = [r for r in res.records if r["direction"] == direction]
+        want = np.zeros(3)
+        for r in mine:
+            want[r["uav"]] += 10 ** ((r["tx_power_dbm"] - 30) / 10) * r["airtime_s"]
+        np.testing.assert_allclose(res.energy_j[:, d], want, rtol=1e-12)
+    # a packet costs its header on air: more airtime than the whole message on round 0
+    first = {(r["direction"], r["uav"]): r for r in runs[None].records if r["round"] == 0}
+    for r in (r for r in res.records if r["round"] == 0 and r["delivered"]):
+        assert r["airtime_s"] > first[r["direction"], r["uav"]]["airtime_s"]

@@ -20,8 +20,8 @@ def link_record(**over):
     rec = {
         "round": 3, "direction": "ul", "uav": 1, "t_send_s": 1.5, "t_start_s": 1.5,
         "t_deliver_s": 1.88, "airtime_s": 0.38, "payload_bits": 2016, "header_bits": 256,
-        "timed_bits": 2272, "rate_bps": 5305.2, "bandwidth_hz": 5e6, "pathloss_db": 104.1,
-        "snr_db": 3.25, "los": True,
+        "timed_bits": 2272, "packets": 1, "retransmissions": 0, "rate_bps": 5305.2,
+        "bandwidth_hz": 5e6, "pathloss_db": 104.1, "snr_db": 3.25, "los": True,
         "tx_power_dbm": 40.0, "max_delay_s": 1.0, "delivered": True, "age_s": 0.38,
         "wall_transport_s": 0.00012, "switch_s": None,
     }

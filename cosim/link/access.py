@@ -4,11 +4,18 @@
   every transfer starts at the phase start.
 - ``fdma``: the total band ``radio.bandwidth_hz`` is split equally among the phase's transfers
   (landed UAVs have none, so take no share); every transfer starts at the phase start, on its
-  share B / n. The transmit power of a transfer is its direction's P_T, as with orthogonal bands.
+  share B / n. Power: the BS has one amplifier, so on the downlink its P_T
+  (``radio.downlink.power_dbm``) is the total, split equally over the n shares (P_T / n each:
+  the power spectral density stays P_T / B, so the SNR on a share is the SNR the whole band
+  would have at full power, and the rate of each falls as 1 / n); on the uplink each UAV has
+  its own amplifier and sends its full P_T on its share.
 - ``tdma``: one band of ``radio.bandwidth_hz``; the phase's transfers are served one after
   another in the order of ``radio.schedule``: ``round_robin`` (by UAV index, starting at UAV
   k mod N in round k, the next one up with a transfer) or ``shortest_first`` (by airtime on the
-  band; ties by UAV index).
+  band; ties by UAV index). Each transfer uses the full band and the full P_T of its direction
+  while it is on air. With packets (cosim.link.packets) a transfer keeps the band from its turn
+  until its last packet is through or its cap, its retransmissions included; shortest first
+  orders by the airtime without erasures (the scheduler cannot know them).
 
 The delay cap counts from the phase start for every transfer. A transfer that cannot end by it
 is sent and cut at the cap (its airtime up to there spent), as on orthogonal bands; in tdma the
@@ -18,6 +25,7 @@ band is then busy until the cap, so the transfers after it in the order are neve
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +76,14 @@ class Access:
             return self.bandwidth_hz
         return None
 
+    def power_dbm(self, direction: str, power_dbm: float, n_transfers: int) -> float:
+        """The transmit power of each of a phase's ``n_transfers`` transfers in ``direction``
+        (``"ul"``, ``"dl"``) when the direction's P_T is ``power_dbm``: fdma downlink, the
+        BS's P_T split equally over the shares (P_T - 10 log10 n dBm); else P_T."""
+        if self.mode == "fdma" and direction == "dl" and n_transfers > 1:
+            return float(power_dbm) - 10.0 * math.log10(n_transfers)
+        return float(power_dbm)
+
     def order(self, uavs: list[int], taus: list[float], round_index: int,
               n_uavs: int) -> list[int]:
         """Indices into ``uavs`` in the order the tdma schedule serves them."""
@@ -79,18 +95,20 @@ class Access:
         return sorted(idx, key=lambda i: ((uavs[i] - first) % n, uavs[i]))
 
     def slots(self, uavs: list[int], taus, caps, round_index: int = 0,
-              n_uavs: int = 0) -> list[Slot]:
-        """One :class:`Slot` per transfer (in the given order) from its airtime on its share
-        (``taus``) and its cap: delivered at ``start + tau`` when that is within the cap,
-        else aborted at the cap."""
+              n_uavs: int = 0, order_taus=None) -> list[Slot]:
+        """One :class:`Slot` per transfer (in the given order) from the airtime it needs on
+        its share (``taus``) and its cap: delivered at ``start + tau`` when that is within
+        the cap, else aborted at the cap. ``order_taus``: the airtimes shortest first orders
+        by (default ``taus``)."""
         taus = [float(t) for t in np.atleast_1d(taus)]
+        order_taus = taus if order_taus is None else [float(t) for t in order_taus]
         caps = [float(c) for c in caps]
         if self.mode != "tdma":
             return [Slot(0.0, t, True) if t <= c else Slot(0.0, c, False)
                     for t, c in zip(taus, caps, strict=True)]
         out: list[Slot | None] = [None] * len(uavs)
         busy = 0.0  # offset at which the band is free again
-        for i in self.order(uavs, taus, round_index, n_uavs):
+        for i in self.order(uavs, order_taus, round_index, n_uavs):
             if busy >= caps[i]:
                 out[i] = Slot(None, 0.0, False)
                 continue

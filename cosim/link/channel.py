@@ -15,6 +15,10 @@ draws, later calls of that round reuse them), correlated along each UAV's trajec
 ``radio.shadowing_decorr_los_m`` / ``_nlos_m``): the UL and DL of a round share the path loss,
 and the channel changes smoothly as a UAV moves.
 
+A channel may also carry the scenario's packet model (``packets``, cosim.link.packets) and the
+generator its erasures draw from (``packet_rng``); a RadioChannel derives that generator from
+its own generator's seed (spawn key PACKET_STREAM), without touching the channel's draws.
+
 A UAV farther than the TR's aerial validity (4 km ground distance) from the BS is out of the
 model's range: no formula is evaluated there. Its path loss is infinite and its rate 0, so its
 transfers are aborted at their cap like any link too weak to carry them, and the run goes on
@@ -29,8 +33,11 @@ import numpy as np
 
 import netmodel as nm
 from cosim.link.access import Access
+from cosim.link.packets import PacketModel, derived_generator
 
-__all__ = ["LinkState", "RadioChannel", "FixedRateChannel", "channel_state"]
+__all__ = ["LinkState", "RadioChannel", "FixedRateChannel", "channel_state", "PACKET_STREAM"]
+
+PACKET_STREAM = 4  # the spawn key of the packet erasures' generator
 
 
 @dataclass(frozen=True)
@@ -64,12 +71,17 @@ class RadioChannel:
 
     shares_band = True
 
-    def __init__(self, radio, altitude_m: float, rng: np.random.Generator):
+    def __init__(self, radio, altitude_m: float, rng: np.random.Generator,
+                 packet_rng: np.random.Generator | None = None):
         self.radio = radio
         self.altitude_m = float(altitude_m)
         self.rng = rng
         self._bs = np.asarray(radio.bs_position_m, dtype=float)
         self.access = Access.of(radio)
+        self.packets = PacketModel.of(radio)
+        self.packet_rng = packet_rng
+        if self.packets.enabled and packet_rng is None:
+            self.packet_rng = derived_generator(rng, PACKET_STREAM)
         self._spatial: nm.SpatialProcess | None = None
         self._round: tuple | None = None  # reciprocal: (round index, path loss, los)
 
@@ -136,15 +148,22 @@ class FixedRateChannel:
     """A channel with a fixed rate (one for every UAV, or one per UAV), for tests and what-if
     studies. With ``bandwidth_hz`` the rate is a fixed spectral efficiency: on a band b it is
     ``rate * b / bandwidth_hz``, and ``access`` (an :class:`Access`) may then share the band;
-    without it, orthogonal bands only."""
+    without it, orthogonal bands only. ``snr_db``: the SNR it reports (one, or one per UAV;
+    default none, nan), what a fixed-threshold packet model reads; ``packets`` and
+    ``packet_rng``: a packet model and its generator."""
 
     shares_band = True
 
     def __init__(self, rate_bps, bandwidth_hz: float | None = None,
-                 access: Access | None = None):
+                 access: Access | None = None, *, snr_db=np.nan,
+                 packets: PacketModel | None = None,
+                 packet_rng: np.random.Generator | None = None):
         self.rate = np.asarray(rate_bps, dtype=float)
         self.bandwidth_hz = None if bandwidth_hz is None else float(bandwidth_hz)
         self.access = access or Access()
+        self.snr = np.asarray(snr_db, dtype=float)
+        self.packets = packets or PacketModel()
+        self.packet_rng = packet_rng
 
     def state(self, positions_m: np.ndarray, power_dbm: float, *,
               bandwidth_hz: float | None = None, round_index: int | None = None) -> LinkState:
@@ -159,7 +178,7 @@ class FixedRateChannel:
         return LinkState(
             rate_bps=rate,
             pathloss_db=np.full(n, np.nan),
-            snr_db=np.full(n, np.nan),
+            snr_db=np.broadcast_to(self.snr, (n,)).astype(float),
             los=np.ones(n, dtype=bool),
             bandwidth_hz=None if band is None else np.full(n, band),
         )

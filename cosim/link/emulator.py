@@ -10,8 +10,12 @@ bands (the paper) or on equal shares of one band (fdma), or one after another on
 (tdma). A transfer of `timed_bits` at rate R (on its share) takes tau = timed_bits / R of
 airtime; if it ends by t_send + max_delay_s (t_send: the phase start) it is delivered then,
 otherwise it is aborted at t_send + max_delay_s and the receiver keeps the copy it holds. The
-phase ends when every transfer is delivered or aborted. The emulator knows nothing of zenoh: a
-delivery callback lets the orchestrator forward the real bytes at the simulated delivery time.
+phase ends when every transfer is delivered or aborted. With ``radio.packet_bytes`` a message
+goes as packets, each erased with a probability from the SNR and resent until through
+(cosim.link.packets): tau is then the airtime of every try until the last packet is through,
+known once the erasures are drawn. On the fdma downlink the BS's power is split over the
+shares (:meth:`Access.power_dbm`). The emulator knows nothing of zenoh: a delivery callback
+lets the orchestrator forward the real bytes at the simulated delivery time.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import simpy
 import netmodel as nm
 from cosim.link.access import Access
 from cosim.link.channel import LinkState, channel_state
+from cosim.link.packets import PacketModel
 from cosim.trace.schemas import LINK_FIELDS
 
 __all__ = ["Transfer", "PhaseResult", "make_transfers", "HeldCopies", "LinkEmulator"]
@@ -59,6 +64,8 @@ class Transfer:
     switch_s: float | None = None  # dl: when the UAV's new action takes effect, after t_k
     bandwidth_hz: float = math.nan  # the band (share) the rate is for; nan: not known
     t_start_s: float | None = None  # when its airtime began (tdma: its turn); None: never
+    packets: int = 1  # packets the message was cut into (1: the whole-message model)
+    retransmissions: int = 0  # tries on air beyond each packet's first
 
     def record(self) -> dict:
         """The /link trace record (JSON-ready), its fields as cosim.trace.schemas defines them."""
@@ -66,7 +73,8 @@ class Transfer:
 
     @property
     def energy_j(self) -> float:
-        """P_T times the airtime spent (an aborted transfer spends it up to the cap)."""
+        """P_T times the airtime spent, every try of every packet (an aborted transfer spends
+        it up to the cap)."""
         return float(nm.airtime_energy_j(self.tx_power_dbm, self.airtime_s))
 
 
@@ -136,14 +144,21 @@ class LinkEmulator:
     information used and the energy spent (:attr:`energy_j`, (N, 2): uplink, downlink).
     ``access`` (cosim.link.access.Access): how a phase shares the band; by default the
     channel's (a RadioChannel's is its scenario's ``radio.access``), else orthogonal bands.
+    ``packets`` (cosim.link.packets.PacketModel) and ``packet_rng`` likewise: by default the
+    channel's, else whole messages.
     """
 
     def __init__(self, n: int = 0, channel=None, env: simpy.Environment | None = None,
-                 access: Access | None = None):
+                 access: Access | None = None, packets: PacketModel | None = None,
+                 packet_rng: np.random.Generator | None = None):
         self.env = env or simpy.Environment()
         self.channel = channel
         self.n = n
         self.access = access or getattr(channel, "access", None) or Access()
+        self.packets = packets or getattr(channel, "packets", None) or PacketModel()
+        self.packet_rng = packet_rng or getattr(channel, "packet_rng", None)
+        if self.packets.enabled and self.packet_rng is None:
+            raise ValueError("packets need a generator for their erasures (packet_rng)")
         # what the helper holds per UAV ("ul") and what each agent holds ("dl")
         self.held = {d: HeldCopies(n) for d in DIRECTIONS}
         self.energy_j = np.zeros((n, len(DIRECTIONS)))
@@ -163,23 +178,34 @@ class LinkEmulator:
         tau = timed_bits / rate, when that is within max_delay_s) or to the cap;
         ``on_deliver`` runs at the simulated delivery time, in time order (ties in list
         order). The phase ends with the last of them. When each starts is the access's
-        (:meth:`Access.slots`): at once, or (tdma) in turn.
+        (:meth:`Access.slots`): at once, or (tdma) in turn. With packets, tau is the airtime
+        of every try (drawn here, one uniform per packet, in list order).
         """
         start = self.now
         if not transfers:
             return PhaseResult(start, start, transfers)
-        taus = np.atleast_1d(nm.transfer_time_s(
-            [t.timed_bits for t in transfers], [t.rate_bps for t in transfers]))
-        slots = self.access.slots([t.uav for t in transfers], taus.tolist(),
-                                  [t.max_delay_s for t in transfers], transfers[0].round, self.n)
+        plans = None
+        if self.packets.enabled:
+            plans = [self.packets.plan(t.timed_bits, t.snr_db, t.rate_bps, self.packet_rng)
+                     for t in transfers]
+            taus, nominal = [p.need_s for p in plans], [p.nominal_s for p in plans]
+        else:
+            taus = np.atleast_1d(nm.transfer_time_s(
+                [t.timed_bits for t in transfers], [t.rate_bps for t in transfers])).tolist()
+            nominal = None
+        slots = self.access.slots([t.uav for t in transfers], taus,
+                                  [t.max_delay_s for t in transfers], transfers[0].round, self.n,
+                                  order_taus=nominal)
         env = self.env
         events = []
-        for t, slot in zip(transfers, slots, strict=True):
+        for i, (t, slot) in enumerate(zip(transfers, slots, strict=True)):
             t.t_send_s = start
             t.t_start_s = None if slot.start_s is None else start + slot.start_s
             # The transfer ends at the earlier of its delivery and the cap (env.any_of in effect).
             t.delivered = slot.delivered
             t.airtime_s = slot.airtime_s
+            if plans is not None:
+                t.packets, t.retransmissions = plans[i].on_air(slot.airtime_s, slot.delivered)
             ev = env.timeout(slot.start_s + slot.airtime_s if slot.delivered else t.max_delay_s, t)
             ev.callbacks.append(self._end_of_transfer(on_deliver))
             events.append(ev)
@@ -202,17 +228,20 @@ class LinkEmulator:
         """One phase of ``direction`` (``"ul"``, ``"dl"``) in round ``round_index``.
 
         ``frames``: {uav: (payload_bits, header_bits, bytes)}, the frames received for the
-        link. The channel is drawn once, at ``positions_m``, for ``tx_power_dbm`` on the band
-        each transfer gets (its share: ``Access.share_hz`` of the number of frames). Each
+        link. The channel is drawn once, at ``positions_m``, on the band each transfer gets
+        (its share: ``Access.share_hz`` of the number of frames) at the power each transfer
+        gets from the direction's ``tx_power_dbm`` (``Access.power_dbm``: fdma downlink, the
+        BS's power split over the shares; else all of it). Each
         delivered transfer is handed to ``forward`` at its simulated delivery time, where its
         receiver now holds information made at ``generated_at_s``."""
         uavs = sorted(frames)
-        link = channel_state(self.channel, positions_m, tx_power_dbm,
+        power = self.access.power_dbm(direction, tx_power_dbm, len(uavs))
+        link = channel_state(self.channel, positions_m, power,
                              bandwidth_hz=self.access.share_hz(len(uavs)),
                              round_index=round_index)
         transfers = make_transfers(
             direction, round_index, link,
-            [frames[m][0] for m in uavs], [frames[m][1] for m in uavs], tx_power_dbm,
+            [frames[m][0] for m in uavs], [frames[m][1] for m in uavs], power,
             max_delay_s, timed, uavs=uavs, payloads=[frames[m][2] for m in uavs])
         held = self.held[direction]
 

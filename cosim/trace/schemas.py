@@ -125,17 +125,23 @@ _LINK_SPEC: dict[str, tuple[Any, dict]] = {
     "t_start_s": (to_float, _d(_NUM, "simulation time its airtime began [s]: t_send_s, or in "
                                      "tdma its turn; null when tdma never served it")),
     "t_deliver_s": (to_float, _d(_NUM, "simulation time of delivery [s]; null when aborted")),
-    "airtime_s": (to_float, _d(_NUM, "time on air [s] (up to the cap when aborted)")),
+    "airtime_s": (to_float, _d(_NUM, "time on air [s], every packet try and header included "
+                                     "(up to the cap when aborted)")),
     "payload_bits": (to_int, _d(_INT, "payload bits (what the paper counts)")),
     "header_bits": (to_int, _d(_INT, "wire header bits")),
     "timed_bits": (to_int, _d(_INT, "bits the emulator timed")),
+    "packets": (to_int, _d(_INT, "packets the timed bits were cut into (radio.packet_bytes); 1 "
+                                 "without packets")),
+    "retransmissions": (to_int, _d(_INT, "packet tries on air beyond each packet's first (each "
+                                         "costs airtime and energy); 0 without packets")),
     "rate_bps": (to_float, _d(_NUM, "Shannon rate used [bit/s]")),
     "bandwidth_hz": (to_float, _d(_NUM, "band the transfer used [Hz]: its share with fdma; "
                                         "null when the channel has none")),
     "pathloss_db": (to_float, _d(_NUM, "path loss [dB]")),
     "snr_db": (to_float, _d(_NUM, "SNR [dB]")),
     "los": (to_bool, _d(_BOOL, "line of sight for this transfer")),
-    "tx_power_dbm": (to_float, _d(_NUM, "transmit power [dBm]")),
+    "tx_power_dbm": (to_float, _d(_NUM, "transmit power of this transfer [dBm]; fdma "
+                                        "downlink: its share of the BS power")),
     "max_delay_s": (to_float, _d(_NUM, "delay cap T_max for this direction [s]")),
     "delivered": (to_bool, _d(_BOOL, "false when aborted at the cap")),
     "age_s": (to_float, _d(_NUM, "age of the information the receiver uses after this "
