@@ -22,6 +22,8 @@ def make_record(k: int) -> dict:
         "header_bits": 256, "timed_bits": 2272, "rate_bps": 5305.2 + k % 7,
         "pathloss_db": 104.1, "snr_db": 3.25, "los": True, "tx_power_dbm": 40.0,
         "max_delay_s": 1.0, "delivered": True, "age_s": 0.38, "wall_transport_s": 1.2e-4,
+        "switch_s": t + 0.76, "t_start_s": t, "bandwidth_hz": 5e6, "packets": 1,
+        "retransmissions": 0,
     }
 
 
