@@ -181,6 +181,7 @@ def _refuse_conflicts(args) -> None:
         raise UserError("--listen", "cannot be combined with --listen-insecure (one hub: either "
                                     "every session shows the run's credentials or none does)")
     _refuse_bad_wait(args)
+    _parse_layout_and_live(args)
     if args.force and args.resume:
         raise UserError("--force", "cannot be combined with --resume (replace the folder, or "
                                    "continue the sweep in it)")
@@ -210,6 +211,63 @@ def _refuse_bad_wait(args) -> None:
                                             "the observers join the run there")
 
 
+def _number(flag: str, text: str, kind, low, what: str):
+    """``text`` of option ``flag`` as ``kind`` (int or float) >= ``low``, else a UserError."""
+    try:
+        value = kind(text)
+    except (TypeError, ValueError):
+        raise UserError(flag, f"must be {what}", text) from None
+    if not (low <= value < float("inf")):
+        raise UserError(flag, f"must be {what}", text)
+    return value
+
+
+def _parse_layout_and_live(args) -> None:
+    """--agents-per-process K (with --processes), --live [PORT], --live-host, --live-wait S:
+    checked and turned into numbers (args.agents_per_process, args.live, args.live_wait)."""
+    from cosim.net.processes import DEFAULT_AGENTS_PER_PROCESS
+
+    if args.agents_per_process is None:
+        args.agents_per_process = DEFAULT_AGENTS_PER_PROCESS
+    elif not args.processes:
+        raise UserError("--agents-per-process", "applies to --processes only",
+                        args.agents_per_process)
+    else:
+        args.agents_per_process = _number("--agents-per-process", args.agents_per_process, int,
+                                          1, "a whole number >= 1")
+    for dest in ("live_host", "live_wait"):
+        if getattr(args, dest) is not None and args.live is None:
+            raise UserError(_flag(dest), "applies to --live only", getattr(args, dest))
+    if args.live is None:
+        return
+    args.live = _number("--live", args.live, int, 1, "a TCP port 1-65535")
+    if args.live > 65535:
+        raise UserError("--live", "must be a TCP port 1-65535", args.live)
+    if args.live_wait is not None:
+        args.live_wait = _number("--live-wait", args.live_wait, float, 0.0,
+                                 "a number of seconds >= 0")
+    if args.no_trace:
+        raise UserError("--live", "serves the trace's channels as they are written: it cannot "
+                                  "be combined with --no-trace")
+
+
+def _open_live(args):
+    """The live view of --live, or None; a warning when it binds beyond loopback."""
+    if args.live is None:
+        return None
+    from cosim.trace.live import DEFAULT_HOST, LiveView, is_loopback
+
+    host = args.live_host or DEFAULT_HOST
+    if not is_loopback(host):
+        print(f"cosim run: warning: --live-host {host}: the live view is reachable from the "
+              "network and has no authentication; anyone who can connect sees the run",
+              file=sys.stderr, flush=True)
+    live = LiveView(args.live, host, wait_s=args.live_wait or 0.0)
+    print(f"cosim run: live view on {live.url} (Foxglove: Open connection -> Foxglove "
+          "WebSocket)", file=sys.stderr, flush=True)
+    return live
+
+
 def cmd_run(args) -> int:
     _refuse_conflicts(args)
     source = args.scenario or "embedded paper scenario"
@@ -229,17 +287,23 @@ def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
     from cosim.jobs.run import ObserversMissing, RuntimeOptions, run_scenario
 
     options = RuntimeOptions(transport=args.transport, processes=args.processes,
+                             agents_per_process=args.agents_per_process,
                              listen=tuple(args.listen or args.listen_insecure or ()),
                              listen_insecure=bool(args.listen_insecure))
+    live = _open_live(args)
     try:
         results = run_scenario(
             scn, Path(args.out), episodes=args.episodes, policy_path=args.policy,
             options=options, trace=not args.no_trace, source=source, progress=not args.quiet,
             force=args.force, wait_observers=args.wait_observers or 0,
-            wait_observers_timeout_s=args.wait_observers_timeout or 30.0)
+            wait_observers_timeout_s=args.wait_observers_timeout or 30.0,
+            memory_guard=not args.force, live=live)
     except ObserversMissing as exc:
         print(f"cosim run: error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if live is not None:
+            live.close()
     print(f"cosim run: {len(results)} episode(s) -> {args.out} "
           f"(episodes.csv, messages.parquet, energy.csv, manifest.json, report.md"
           + (", traces/" if not args.no_trace else "") + ")")
@@ -252,6 +316,9 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
     from cosim.jobs.sweep import plan, run_sweep
     from cosim.provenance import command_line
 
+    if args.live is not None:
+        raise UserError("--live", "serves a single run, not the cells of a sweep; add "
+                                  "--no-sweep to view the base configuration live", args.live)
     if args.processes or args.listen or args.listen_insecure or args.wait_observers:
         raise UserError("--processes / --listen / --wait-observers", "run one cell at a time "
                         "(add --no-sweep or --only) to attach node processes or observers")

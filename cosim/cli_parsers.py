@@ -47,7 +47,13 @@ def add_run_parser(sub, handler) -> None:
     g.add_argument("--transport", choices=("zenoh", "direct"), default="zenoh",
                    help="direct: call the nodes without zenoh (same physics; for comparisons)")
     g.add_argument("--processes", action="store_true",
-                   help="agent and helper nodes as separate OS processes")
+                   help="agent and helper nodes as separate OS processes; the layout and the "
+                        "memory it is expected to take are printed first, and a layout "
+                        "expected to exceed the available memory is refused (--force starts it "
+                        "anyway)")
+    g.add_argument("--agents-per-process", default=None, metavar="K",
+                   help="with --processes: agent nodes hosted per process, each still its own "
+                        "node with its own keys and frames (default 8: N = 64 under 4 GiB)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447) so an outside zenoh "
                         "client can observe the run; it must show the user and password the "
@@ -62,12 +68,24 @@ def add_run_parser(sub, handler) -> None:
                         "once subscribed), so they see RESET and round 0")
     g.add_argument("--wait-observers-timeout", type=float, default=None, metavar="S",
                    help="how long --wait-observers waits (default 30 s); then exit 1")
+    g = p.add_argument_group("live view (Foxglove app; docs/foxglove.md)")
+    g.add_argument("--live", nargs="?", const="8765", default=None, metavar="PORT",
+                   help="serve the running co-simulation to the Foxglove app over its WebSocket "
+                        "protocol on PORT (default 8765): the trace's channels, live; single "
+                        "runs only (--no-sweep)")
+    g.add_argument("--live-host", default=None, metavar="HOST",
+                   help="address the live view binds (default 127.0.0.1; any other is reachable "
+                        "from the network, unauthenticated)")
+    g.add_argument("--live-wait", default=None, metavar="S",
+                   help="hold the first round until a Foxglove client subscribes, at most S "
+                        "seconds (then fly anyway)")
     g = p.add_argument_group("outputs")
     g.add_argument("--out", default=None, metavar="DIR",
                    help="output directory (default: results/<scenario>-<date>-<time>)")
     g.add_argument("--force", action="store_true",
                    help="replace DIR whole when it holds an earlier uav-cosim run or sweep (a "
-                        "folder that is not empty is refused otherwise)")
+                        "folder that is not empty is refused otherwise); with --processes, also "
+                        "start a layout expected to exceed the available memory")
     g.add_argument("--no-trace", action="store_true", help="do not write MCAP traces")
     g.add_argument("--no-report", action="store_true",
                    help="sweep: do not write report.md / report.html at the end")

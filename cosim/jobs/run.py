@@ -19,6 +19,7 @@ of the episodes completed so far.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -41,6 +42,7 @@ from cosim.jobs.manifest import COMPLETE, is_complete, mark_complete, run_manife
 from cosim.jobs.outdir import claim_output_folder
 from cosim.jobs.progress import RunProgress
 from cosim.net.auth import write_access
+from cosim.net.processes import Layout, available_memory_bytes
 from cosim.policy import Policy, load_shipped, shipped_path
 from cosim.runtime import EpisodeResult, Runtime, RuntimeOptions
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
@@ -203,7 +205,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
                  command: list[str] | None = None, progress: bool = True,
                  source: str = "", on_round=None, force: bool = False,
                  policy_option: str = "--policy", wait_observers: int = 0,
-                 wait_observers_timeout_s: float = 30.0) -> list[EpisodeResult]:
+                 wait_observers_timeout_s: float = 30.0, memory_guard: bool = True,
+                 live=None) -> list[EpisodeResult]:
     """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``.
 
     ``on_round(RoundInfo)`` is called after every round (after the progress bar). A
@@ -213,12 +216,21 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     that named ``policy_path``, for its errors. ``wait_observers`` (with ``options.listen``):
     before the first round, wait up to ``wait_observers_timeout_s`` for that many outside
     observers (liveliness tokens on ``keys.observer(...)``), else :class:`ObserversMissing`.
-    The manifest, with the run id, is written before the first round."""
+    The manifest, with the run id, is written before the first round. With
+    ``options.processes`` the layout and the memory it is expected to take are printed first,
+    and (``memory_guard``) a layout expected to exceed the machine's available memory is
+    refused. ``live``: a :class:`cosim.trace.live.LiveView` that is handed every trace message
+    (and, with ``live.wait_s``, waited on for a subscriber before the first round)."""
     policy, ppath = load_policy(scn, policy_path, policy_option)
     options = options or RuntimeOptions()
+    if options.processes:
+        check_layout(scn, policy, ppath, options.agents_per_process, memory_guard)
     episodes = int(scn.evaluation.episodes if episodes is None else episodes)
     if episodes < 1:
         raise UserError("--episodes", "must be >= 1", episodes)
+    if live is not None and not trace:
+        raise UserError("--live", "serves the trace's channels as they are written: it cannot "
+                                  "be combined with --no-trace")
     _refuse_unfinished(Path(out), force)
     out = claim_output_folder(out, force=force)
     if trace:
@@ -242,7 +254,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
             run_id=run_id)
 
     try:
-        with bar, Runtime(scn, policy, policy_path=ppath, options=options) as rt:
+        with bar, Runtime(scn, policy, policy_path=ppath, options=options) as rt, \
+                (live.tap() if live is not None else contextlib.nullcontext()):
             run_id = rt.run_id
             write_json_atomic(out / "manifest.json", {**manifest_now(True),
                                                       "episodes_completed": 0})
@@ -252,6 +265,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
                       f"{out / 'access.json'}", file=sys.stderr, flush=True)
             if wait_observers:
                 _await_observers(rt, wait_observers, wait_observers_timeout_s)
+            if live is not None and live.wait_s > 0:
+                _await_live(live)
             for e in range(episodes):
                 path = out / "traces" / f"episode_{e:03d}.mcap" if trace else None
                 res = rt.run_episode(e, trace_path=path, on_round=_chain(bar.on_round, on_round),
@@ -268,6 +283,28 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     return results
 
 
+def check_layout(scn, policy: Policy, ppath: Path, agents_per_process: int,
+                 memory_guard: bool = True) -> Layout:
+    """Print the ``--processes`` layout and its expected memory (stderr); a :class:`UserError`
+    naming ``--agents-per-process`` when ``memory_guard`` and it exceeds MemAvailable."""
+    try:
+        policy_bytes = ppath.stat().st_size
+    except OSError:
+        policy_bytes = 0
+    layout = Layout(int(scn.world.num_uavs), int(agents_per_process),
+                    helper=policy.agents.msg_dim > 0, policy_bytes=policy_bytes)
+    available = available_memory_bytes()
+    have = "unknown" if available is None else f"{available / 1024 ** 3:.2f} GiB"
+    print(f"cosim run: --processes --agents-per-process {agents_per_process}: "
+          f"{layout.describe()}; available {have}", file=sys.stderr, flush=True)
+    if memory_guard and available is not None and layout.expected_bytes > available:
+        raise UserError("--agents-per-process", f"{layout.processes} processes are expected to "
+                        f"take {layout.expected_bytes / 1024 ** 3:.2f} GiB, more than the "
+                        f"{have} available; host more agents per process (fewer processes) "
+                        "or pass --force to start anyway", agents_per_process)
+    return layout
+
+
 def _await_observers(rt: Runtime, count: int, timeout_s: float) -> None:
     print(f"cosim run: waiting up to {timeout_s:g} s for {count} observer(s) on run "
           f"{rt.run_id}", file=sys.stderr, flush=True)
@@ -276,6 +313,14 @@ def _await_observers(rt: Runtime, count: int, timeout_s: float) -> None:
         raise ObserversMissing(
             f"--wait-observers: {seen} of {count} observer(s) joined run {rt.run_id} within "
             f"{timeout_s:g} s (--wait-observers-timeout); no round was flown")
+
+
+def _await_live(live) -> None:
+    print(f"cosim run: waiting up to {live.wait_s:g} s for a Foxglove client to subscribe "
+          f"on {live.url}", file=sys.stderr, flush=True)
+    if not live.wait_for_subscriber():
+        print(f"cosim run: no Foxglove client subscribed within {live.wait_s:g} s "
+              "(--live-wait); flying anyway", file=sys.stderr, flush=True)
 
 
 def _refuse_unfinished(out: Path, force: bool) -> None:

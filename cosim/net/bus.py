@@ -25,7 +25,7 @@ from cosim.net import wire
 from cosim.net.auth import Credentials, HubAuth
 from cosim.net.host import NodeHost, NodePlan, host_node
 from cosim.net.keys import Keys
-from cosim.net.processes import NodeProcesses
+from cosim.net.processes import DEFAULT_AGENTS_PER_PROCESS, NodeProcesses
 from cosim.net.runner import NodeThreads
 from cosim.net.session import (
     DEFAULT_LISTEN,
@@ -145,7 +145,8 @@ class ZenohBus:
     processes (``processes``, ``agents_per_process`` agents each)."""
 
     def __init__(self, keys: Keys, listen: tuple[str, ...] = (), *, processes: bool = False,
-                 agents_per_process: int = 1, node_threads: str = "per-node",
+                 agents_per_process: int = DEFAULT_AGENTS_PER_PROCESS,
+                 node_threads: str = "per-node",
                  lease_ms: int = 1000, startup_timeout_s: float = 60.0,
                  log_dir: str | os.PathLike | None = None, authenticate: bool = True):
         self.keys = keys
