@@ -42,7 +42,7 @@ from cosim.trace.schemas import (
     to_str,
 )
 
-__all__ = ["TraceWriter", "best_compression"]
+__all__ = ["TraceWriter", "best_compression", "channel_definitions", "tapped"]
 
 _LINK_KEYSET = frozenset(LINK_FIELDS)
 _encode = json.JSONEncoder(separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode
@@ -93,6 +93,29 @@ def _sigint_deferred():
                       previous if previous is not None else signal.default_int_handler)
         if hits:
             raise KeyboardInterrupt
+
+
+def channel_definitions() -> list[tuple[str, str, str, bytes, str]]:
+    """``(topic, schema name, schema encoding, schema bytes, message encoding)`` of every trace
+    channel, in :data:`TOPICS` order: what every trace file declares, and the live view too."""
+    return [(topic, name, SchemaEncoding.JSONSchema,
+             json.dumps(schema, separators=(",", ":")).encode(), MessageEncoding.JSON)
+            for topic, (name, schema) in CHANNEL_SCHEMAS.items()]
+
+
+# Taps (the live view, cosim.trace.live): every message any TraceWriter of this process writes
+# while a tap is installed is also handed to it as (topic, JSON bytes, log time in ns).
+_TAPS: list = []
+
+
+@contextlib.contextmanager
+def tapped(tap):
+    """Install ``tap(topic, data, log_ns)`` for the duration of the block."""
+    _TAPS.append(tap)
+    try:
+        yield tap
+    finally:
+        _TAPS.remove(tap)
 
 
 # ------------------------------------------------------------------------------------------
@@ -165,12 +188,12 @@ class TraceWriter:
             self._writer = Writer(self._fh, chunk_size=chunk_size, compression=self.compression)
             self._writer.start(profile="", library=f"uav-cosim ({_mcap_writer.LIBRARY_IDENTIFIER})")
             self._channels: dict[str, int] = {}
-            for topic, (name, schema) in CHANNEL_SCHEMAS.items():
-                sid = self._writer.register_schema(
-                    name=name, encoding=SchemaEncoding.JSONSchema,
-                    data=json.dumps(schema, separators=(",", ":")).encode())
+            for topic, name, schema_encoding, schema, message_encoding in \
+                    channel_definitions():
+                sid = self._writer.register_schema(name=name, encoding=schema_encoding,
+                                                   data=schema)
                 self._channels[topic] = self._writer.register_channel(
-                    topic=topic, message_encoding=MessageEncoding.JSON, schema_id=sid)
+                    topic=topic, message_encoding=message_encoding, schema_id=sid)
         except BaseException:
             self._fh.close()
             discard_temp(self._tmp)
@@ -216,6 +239,8 @@ class TraceWriter:
                                      publish_time=log_ns if publish_ns is None else publish_ns,
                                      sequence=seq)
             self._counts[topic] = seq + 1
+            for tap in _TAPS:  # under the lock: a tap sees the file's order
+                tap(topic, data, log_ns)
 
     def flush(self) -> None:
         """Write the open chunk to disk (keeps more of the trace if the process is killed
