@@ -80,14 +80,25 @@ def test_int8_messages_shrink_the_payload(tmp_path, policy_file):
 @pytest.mark.slow
 @pytest.mark.zenoh
 def test_transport_does_not_change_the_physics(tmp_path, policy_file):
+    """Same seed, same episodes.csv: direct calls, zenoh threads, and node processes with
+    every agent in a process of its own (K = 1), two to a process (K = 2), all together
+    (the default K = 8 at N = 3)."""
     rows = {}
-    for mode, extra in (("direct", ["--transport", "direct"]), ("zenoh", []),
-                        ("processes", ["--processes"])):
+    layouts = {"processes": [], "k1": ["--agents-per-process", "1"],
+               "k2": ["--agents-per-process", "2"]}
+    modes = [("direct", ["--transport", "direct"]), ("zenoh", [])] + \
+        [(m, ["--processes", *k]) for m, k in layouts.items()]
+    for mode, extra in modes:
         out = _run(tmp_path, mode, policy_file, "--no-trace", *extra)
         rows[mode] = pd.read_csv(out / "episodes.csv")
-    for mode in ("zenoh", "processes"):
+    for mode in ("zenoh", *layouts):
         pd.testing.assert_frame_equal(rows[mode][METRICS], rows["direct"][METRICS])
-    assert list(rows["processes"]["transport"]) == ["zenoh-processes"]
+        if mode in layouts:
+            assert list(rows[mode]["transport"]) == ["zenoh-processes"]
+    logs = {m: sorted(p.name for p in (tmp_path / m / "logs").iterdir()) for m in layouts}
+    assert logs == {"processes": ["helper.log", "uav0-2.log"],
+                    "k1": ["helper.log", "uav0.log", "uav1.log", "uav2.log"],
+                    "k2": ["helper.log", "uav0-1.log", "uav2.log"]}
 
 
 def test_user_errors_exit_2(tmp_path, policy_file, capsys):
