@@ -17,14 +17,16 @@ N      K       policy file   resident per process
 4      1 / 4   3.2 MB        agents 253.1 / 253.7 MiB, helper 256, orchestrator 270
 16     4 / 16  12.2 MB       agents 270.7 / 272.5 MiB, helper 274, orchestrator 281
 32     32      24.1 MB       agents 284.0 MiB, helper 279, orchestrator 296
+64     8       48.0 MB       agents 296.7-296.9 MiB, helper 300, orchestrator 324
 =====  ======  ============  ===============================================
 
 Hence :data:`PROCESS_BASE_BYTES` 250 MiB plus :data:`POLICY_FACTOR` x the policy file per
 process (the file is read, then unpickled into tensors) and :data:`AGENT_BYTES` 0.5 MiB per
-agent (0.15-0.2 MiB measured: another client session and node state). At N = 64 (isha1,
-per-agent weights: a 48 MB file) a process is expected at 346 MiB, so K = 8 (8 agent
-processes, the helper and the orchestrator: 3.4 GiB) is the smallest K that keeps N = 64
-under 4 GiB: :data:`DEFAULT_AGENTS_PER_PROCESS`.
+agent (0.15-0.2 MiB measured: another client session and node state). The constants come
+from N <= 32; at N = 64 (isha1, per-agent weights: a 48 MB file) they expect 342 MiB a
+process, so K = 8 (8 agent processes, the helper and the orchestrator: 3.37 GiB) is the
+smallest K that keeps N = 64 under 4 GiB: :data:`DEFAULT_AGENTS_PER_PROCESS`. Measured
+afterwards (the last row): 2.93 GiB in all, the estimate 15 % above it.
 """
 
 from __future__ import annotations
