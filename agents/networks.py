@@ -287,6 +287,32 @@ class SACAgents(nn.Module):
         """Copy v into v_target."""
         self.polyak_update(1.0)
 
+    # ---- warm start ----------------------------------------------------------------------
+
+    @torch.no_grad()
+    def warm_start_from(self, other: SACAgents) -> None:
+        """Copy ``other``'s weights (every kind and the target V) into these networks, which
+        may read a message of another size (e.g. from ``none``, which reads none). The rows of
+        each head's first layer that read the message start at zero, so right after the copy
+        these networks compute exactly what ``other`` computes, whatever the message says;
+        training then learns how much to read it."""
+        for key in ("n_agents", "obs_dim", "act_dim", "embed_dim", "hidden", "shared"):
+            mine, theirs = getattr(self, key), getattr(other, key)
+            if mine != theirs:
+                raise ValueError(f"cannot warm-start from networks with {key} = {theirs} "
+                                 f"(these have {mine})")
+        for kind in (*KINDS, "v_target"):
+            src, dst = other.network(kind), self.network(kind)
+            for a, b in zip(dst.encoder.parameters(), src.encoder.parameters(), strict=True):
+                a.copy_(b)
+            for i, (a, b) in enumerate(zip(dst.head.parameters(), src.head.parameters(),
+                                           strict=True)):
+                if i == 0:  # first weight (sets, embed + msg, hidden): x rows, then m rows
+                    a.zero_()
+                    a[:, : self.embed_dim].copy_(b[:, : self.embed_dim])
+                else:
+                    a.copy_(b)
+
     # ---- sizes ---------------------------------------------------------------------------
 
     def param_count_per_agent(self) -> dict[str, int]:

@@ -215,6 +215,11 @@ class TrainingConfig(Section):
         "one per agent. Observations carry no agent index, so exchangeable agents learn from "
         "N times the samples per network",
     )
+    init_from: str | None = Field(
+        None, description="warm start: a training folder (or its checkpoint.pt) whose networks "
+        "and entropy weight start this training, e.g. none's for a communicating method; the "
+        "heads' message inputs start at zero (fresh optimizer and replay buffer)"
+    )
     threads: Annotated[int, Field(ge=0, le=1024), NO_BOOL] = Field(
         0, description="torch threads for training (0: every core this process may use)"
     )

@@ -250,3 +250,36 @@ def test_resume_state_waits_for_its_interval_and_the_log_is_appended(tmp_path):
     assert seen and seen[0][0] >= 4 and not any(has for _, has in seen)  # not before the end
     assert (tmp_path / CHECKPOINT).exists()  # ... but at the end
     assert list(pd.read_csv(tmp_path / LOG)["episode"]) == list(range(1, 9))
+
+
+def test_warm_start_copies_none_and_reads_no_message_until_trained(tmp_path):
+    """isha1 started from a none training acts exactly as none whatever its message says (the
+    message rows start at zero); once trained, its actions move with the message."""
+    from agents.networks import SACAgents
+
+    src = tmp_path / "none"
+    train(_scn(), "none", src, episodes=4, seed=0, threads=1, progress=False)
+    none_pol = torch.load(src / CHECKPOINT, weights_only=True)["policy"]
+    scn = _scn(f"training.init_from={src}")
+    (tmp_path / "isha1").mkdir()
+    tr = Trainer(scn, "isha1", tmp_path / "isha1", seed=0, threads=1)
+    from cosim.jobs import checkpoint
+
+    checkpoint.warm_start(tr, scn.training.init_from)
+    assert tr.policy.meta["init_from"]["method"] == "none"
+    ref = Policy.from_state(none_pol).agents
+    ag: SACAgents = tr.policy.agents
+    obs = torch.randn(7, ag.n_agents, ag.obs_dim)
+    x = ag.actor_embed(obs)
+    for m in (torch.zeros(7, ag.n_agents, ag.msg_dim), torch.randn(7, ag.n_agents, ag.msg_dim)):
+        a, _ = ag.act(x, m, deterministic=True)
+        b, _ = ref.act(ref.actor_embed(obs), None, deterministic=True)
+        assert torch.equal(a, b)
+    tr.run(8, progress=False)
+    x = ag.actor_embed(obs)
+    a0, _ = ag.act(x, torch.zeros(7, ag.n_agents, ag.msg_dim), deterministic=True)
+    a1, _ = ag.act(x, torch.randn(7, ag.n_agents, ag.msg_dim), deterministic=True)
+    assert not torch.allclose(a0, a1)  # training opened the message inputs
+    with pytest.raises(ValueError, match="training.init_from"):
+        train(_scn(f"training.init_from={tmp_path / 'nowhere'}"), "isha1", tmp_path / "x",
+              episodes=2, threads=1, progress=False)

@@ -22,7 +22,7 @@ from cosim.policy import Policy
 from cosim.scenario import Scenario
 
 __all__ = ["CHECKPOINT_FORMAT", "load_state_dict", "plot_curves", "resume", "save",
-           "state_dict", "training_hash", "write_log", "write_manifest"]
+           "state_dict", "training_hash", "warm_start", "write_log", "write_manifest"]
 
 CHECKPOINT_FORMAT = "uav-cosim-checkpoint/1"
 CHECKPOINT, POLICY, LOG, CURVE, MANIFEST = (
@@ -199,6 +199,36 @@ def load_state_dict(tr, state: dict[str, Any], source: str) -> None:
     tr.stat_count = int(eps["stat_count"])
     tr.log_rows_written = 0  # the log may hold rows past this checkpoint: rewrite it whole
     tr.resume_saved_at_s = tr.wall_s
+
+
+def warm_start(tr, folder_or_file: str) -> None:
+    """Start the trainer ``tr``'s networks and entropy weight from another training's
+    checkpoint (``training.init_from``; :meth:`agents.networks.SACAgents.warm_start_from`),
+    recorded with the file's hash in the policy's metadata."""
+    import hashlib
+
+    path = Path(folder_or_file)
+    src = path / CHECKPOINT if path.is_dir() else path
+    if not src.is_file():
+        raise UserError("training.init_from", "no training checkpoint there", str(path))
+    try:
+        state = torch.load(src, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise UserError("training.init_from", f"cannot load {src} ({exc})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise UserError("training.init_from", f"not a {CHECKPOINT_FORMAT} file", str(src))
+    other = Policy.from_state(state["policy"], f"training.init_from {src}")
+    try:
+        tr.policy.agents.warm_start_from(other.agents)
+    except ValueError as exc:
+        raise UserError("training.init_from", str(exc), str(src)) from None
+    with torch.no_grad():
+        tr.learner.log_alpha.copy_(state["learner"]["log_alpha"])
+    digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    tr.policy.meta["init_from"] = {
+        "file": str(src), "sha256": digest, "method": state["method"],
+        "episode": int(state["episode"]), "updates": int(state["learner"]["updates"]),
+    }
 
 
 def resume(tr) -> None:

@@ -426,10 +426,12 @@ def train(
         raise UserError("--episodes", "must be >= 1", total)
     trainer = Trainer(scn, method, out, seed=seed, threads=threads)
     if resume:
-        trainer.resume()
+        trainer.resume()  # the warm start, if any, is in the checkpoint's weights
     elif (out / CHECKPOINT).exists():
         raise UserError("--out", "already holds a checkpoint; pass --resume to continue it or "
                                  "choose another directory", str(out))
+    elif scn.training.init_from is not None:
+        checkpoint.warm_start(trainer, scn.training.init_from)
     trainer.write_manifest(command if command is not None else command_line(), resume)
     budget = None if time_budget_min is None else 60.0 * float(time_budget_min)
     return trainer.run(total, progress=progress, time_budget_s=budget)
