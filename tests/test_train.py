@@ -283,3 +283,12 @@ def test_warm_start_copies_none_and_reads_no_message_until_trained(tmp_path):
     with pytest.raises(ValueError, match="training.init_from"):
         train(_scn(f"training.init_from={tmp_path / 'nowhere'}"), "isha1", tmp_path / "x",
               episodes=2, threads=1, progress=False)
+
+
+def test_training_hash_of_the_shipped_scenarios_is_pinned():
+    """A training key added with a default must not change the hash of configurations that
+    do not use it: every checkpoint made before would refuse to resume."""
+    from cosim.jobs.checkpoint import training_hash
+
+    assert training_hash(scn_mod.load(SMOKE)) == "af328073f741"
+    assert training_hash(scn_mod.load(ROOT / "scenarios" / "paper.yaml")) == "f94074fed258"

@@ -55,6 +55,8 @@ def training_hash(scn: Scenario) -> str:
     data = scn.model_dump(mode="json", exclude=set(RESUME_FREE_KEYS))
     for key in RESUME_FREE_TRAINING_KEYS:
         data["training"].pop(key, None)
+    if data["training"].get("init_from") is None:  # keys added later leave older hashes alone
+        data["training"].pop("init_from", None)
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
 
 
