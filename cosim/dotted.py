@@ -11,6 +11,7 @@ from typing import Any
 import yaml
 
 from cosim.errors import ScenarioError, short_repr
+from cosim.yaml_limits import load_text
 
 
 def set_dotted(data: dict, key: str, value: Any) -> None:
@@ -29,19 +30,32 @@ def set_dotted(data: dict, key: str, value: Any) -> None:
 
 
 def parse_assignment(text: str, option: str = "--set") -> tuple[str, Any]:
-    """`KEY=VALUE` with VALUE parsed as YAML (so numbers, lists and booleans work); errors
-    name `option`, the command-line option it came from."""
+    """`KEY=VALUE` with VALUE parsed as YAML (so numbers, lists and booleans work), within the
+    bounds of scenario files (cosim.yaml_limits: size, depth, no aliases, no key given twice);
+    a VALUE that is not YAML at all is taken as its text. Errors name `option`, the
+    command-line option it came from."""
     if "=" not in text:
         raise ScenarioError(option, "expected KEY=VALUE", text)
     key, raw = text.split("=", 1)
     key = key.strip()
     if not key:
         raise ScenarioError(option, "empty key", text)
+    return key, (_yaml_value(raw, f"{option} {key}") if raw.strip() else "")
+
+
+def _yaml_value(raw: str, where: str) -> Any:
+    """`raw` read as a scenario file's YAML is; a refusal names `where` (`--set world`)."""
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
-    return key, value
+        return load_text(raw, where)
+    except ScenarioError as exc:
+        try:  # events only: nothing is built, so a hostile value costs no more than its length
+            for _ in yaml.parse(raw):
+                pass
+        except yaml.YAMLError:
+            return raw  # not YAML (e.g. an unbalanced bracket): the text itself, as before
+        if exc.source is not None:  # a key given twice, named by its dotted key in the value
+            raise ScenarioError(f"{where}.{exc.key}", exc.message) from None
+        raise
 
 
 def apply_overrides(data: dict, assignments: list[str] | dict[str, Any]) -> dict:

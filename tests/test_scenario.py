@@ -220,3 +220,29 @@ def test_set_may_not_set_a_swept_key():
         assert str(info.value).startswith(f"--set {text.split('=')[0]}: sweep.")
         assert only in str(info.value) and "--no-sweep" in str(info.value)
     refuse_swept(["radio.uplink.power_dbm=33", "sweep.method=[none]", "seed=4"], swept)
+
+
+def test_set_values_are_read_like_scenario_files(capsys):
+    """A `--set` value goes through the scenario files' loader: a key given twice in it (which
+    plain YAML keeps the last of, silently), an alias or a value nested past the bound is
+    refused, naming the option and the dotted key; text that is not YAML stays text."""
+    from cosim.cli import main
+    from cosim.dotted import parse_assignment
+
+    smoke = str(ROOT / "scenarios" / "smoke.yaml")
+    with pytest.raises(S.ScenarioError) as info:
+        S.load(smoke, ["radio.downlink={power_dbm: 10, power_dbm: 40}"])
+    assert str(info.value).startswith("--set radio.downlink.power_dbm: key given twice")
+    with pytest.raises(S.ScenarioError, match=r"^--only world.a.b: key given twice"):
+        parse_assignment("world={a: {b: 1, b: 2}}", "--only")
+    with pytest.raises(S.ScenarioError, match="^--set world: YAML anchors and aliases"):
+        parse_assignment("world={a: &x [1], b: *x}")
+    with pytest.raises(S.ScenarioError, match="^--set seed: lists and mappings nested deeper"):
+        parse_assignment("seed=" + "[" * 100 + "]" * 100)
+    assert parse_assignment("name=[unbalanced") == ("name", "[unbalanced")
+    assert parse_assignment("radio.downlink={power_dbm: 40}") == (
+        "radio.downlink", {"power_dbm": 40})
+    assert main(["validate", smoke, "--set", "world={num_uavs: 3, num_uavs: 4}"]) == 2
+    err = capsys.readouterr().err
+    assert err == ("cosim validate: error: --set world.num_uavs: key given twice (lines 1 and "
+                   "1); keep one\n")
