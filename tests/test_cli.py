@@ -340,3 +340,25 @@ def test_malformed_policy_as_a_user_meets_it(tmp_path):
                 "--policy", str(tmp_path / "relabelled.pt"))
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert out.stderr.startswith(f"cosim evaluate: error: --policy {tmp_path / 'relabelled.pt'}")
+
+
+@pytest.mark.zenoh
+@pytest.mark.processes
+@pytest.mark.slow
+def test_a_library_runtime_with_processes_gets_the_clis_layout(smoke_scenario, smoke_policies):
+    """One default of agents per process: `RuntimeOptions(processes=True)` packs the agents as
+    `cosim run --processes` does (it took one agent per process while the CLI took 8)."""
+    from cosim import cli
+    from cosim.net.processes import Layout
+    from cosim.policy import Policy
+    from cosim.runtime import Runtime, RuntimeOptions
+
+    args = cli.build_parser().parse_args(["run", "--processes"])
+    cli._parse_layout_and_live(args)
+    options = RuntimeOptions(processes=True)
+    assert options.agents_per_process == args.agents_per_process
+    policy = Policy.load(smoke_policies / "isha1.pt")
+    with Runtime(smoke_scenario(method="isha1"), policy, options=options) as rt:
+        groups = dict(rt.bus.processes.groups)
+    layout = Layout(3, args.agents_per_process, helper=True, policy_bytes=0)
+    assert len(groups) == layout.agent_processes == 1 and groups == {"uav0-2": [0, 1, 2]}

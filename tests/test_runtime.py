@@ -452,7 +452,8 @@ def test_frames_with_a_wrong_t_sim_change_no_metric():
 @pytest.mark.zenoh
 def test_killed_agent_process_is_survived_and_its_traffic_counted_lost():
     scn = _scn(method="isha1")
-    opts = RuntimeOptions(processes=True, node_timeout_s=5.0)
+    # one agent per process: killing UAV 1's process leaves UAV 0 and UAV 2 running
+    opts = RuntimeOptions(processes=True, agents_per_process=1, node_timeout_s=5.0)
     with Runtime(scn, _policy("isha1"), options=opts, channel=FixedRateChannel(10_000)) as rt:
         pid = rt.node_pid("uav1")
         assert pid is not None

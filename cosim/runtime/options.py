@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from cosim.net.processes import DEFAULT_AGENTS_PER_PROCESS
+
 __all__ = ["RuntimeOptions", "RoundInfo", "EpisodeResult", "episode_seed"]
 
 
@@ -23,7 +25,8 @@ class RuntimeOptions:
 
     transport: str = "zenoh"  # "zenoh" or "direct"
     processes: bool = False  # zenoh only: nodes in separate OS processes
-    agents_per_process: int = 1  # --processes: agent nodes hosted per process
+    # processes: agent nodes hosted per process (the CLI's and ZenohBus's default too)
+    agents_per_process: int = DEFAULT_AGENTS_PER_PROCESS
     node_threads: str = "per-node"  # in-process: a thread per node, or one "shared" thread
     listen: tuple[str, ...] = ()  # extra hub endpoints for outside observers
     listen_insecure: bool = False  # the hub takes sessions without credentials (trusted nets)
