@@ -25,6 +25,11 @@ returns what to do: :class:`Send` entries (channel, array and the header fields 
 to send) and, for an event it refuses (an unexpected kind, a wrong shape, a late round), one
 :class:`Drop` with the reason. It never raises for an event it refuses.
 
+Compute time: the node measures the wall time of its action computation (``perf_counter``
+around the head; without a radio around the encoder and the head, everything between the
+observation and the action) and keeps it with its round in :attr:`AgentNode.compute`, which
+the orchestrator reads for ``control.compute: measured``.
+
 The actor is agent n's slice of the stacked SAC policy network, copied once into small float32
 numpy arrays (:class:`ActorWeights`): a node runs one agent's network, not all N, and numpy is
 several times faster than torch for 63-wide layers of a single sample.
@@ -33,6 +38,7 @@ several times faster than torch for 63-wide layers of a single sample.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -202,6 +208,7 @@ class AgentNode:
         self.m_first: np.ndarray | None = None  # the episode's first m^n (frozen ablation)
         self.acted_round = -1
         self.action: np.ndarray | None = None
+        self.compute: tuple[int, float] = (-1, 0.0)  # (round, seconds) of the last action
 
     @property
     def radio(self) -> bool:
@@ -237,9 +244,10 @@ class AgentNode:
         if ev.round == self.round:
             return [Drop("late")]
         self.round, self.t_round_s = ev.round, ev.t_sim_s
+        started = time.perf_counter()
         self.x = self.actor.embed(ev.array)
         if not self.radio:  # nothing to send, nothing to wait for: act on the own state
-            return self._act(ev.t_sim_s)
+            return self._act(ev.t_sim_s, started)
         return [Send("ul", self.uav, self.x, ev.round, ev.t_sim_s)]
 
     def _on_downlink(self, ev: Event) -> list:
@@ -265,12 +273,15 @@ class AgentNode:
         return []
 
     # ------------------------------------------------------------------ output
-    def _act(self, t_sim_s: float) -> list:
+    def _act(self, t_sim_s: float, started: float | None = None) -> list:
         if self.x is None or self.acted_round == self.round:
             return []
+        if started is None:
+            started = time.perf_counter()
         self.acted_round = self.round
         self.action = self.actor.act(self.x, self.head_message(), self.deterministic,
                                      self.rng)
+        self.compute = (self.round, time.perf_counter() - started)
         return [Send("act", self.uav, self.action, self.round, t_sim_s)]
 
     def head_message(self) -> np.ndarray:

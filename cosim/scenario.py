@@ -21,6 +21,7 @@ from pydantic import (
     Field,
     ValidationError,
     field_validator,
+    model_serializer,
     model_validator,
 )
 
@@ -166,6 +167,33 @@ class WorldConfig(Section):
 class ControlConfig(Section):
     min_interval_s: Positive = Field(0.1, description="T_min of the control interval")
     training_interval_s: Positive = Field(0.1, description="fixed interval in training")
+    compute: Literal["none", "measured", "fixed"] = Field(
+        "none",
+        description="compute time on the simulation clock: none (the paper: computing takes no "
+        "simulated time), measured (the wall time each node measures around its computation; "
+        "in-process nodes only, and not repeatable: it depends on the machine) or fixed "
+        "(compute_helper_s, compute_agent_s). The helper's time sits between the UL phase end "
+        "and the DL phase start, an agent's after its DL delivery (the DL phase end when "
+        "aborted; the observation without a radio): its action switches that much later",
+    )
+    compute_helper_s: NonNegative = Field(
+        0.0, description="fixed: the helper's batched message computation per round [s]"
+    )
+    compute_agent_s: NonNegative = Field(
+        0.0, description="fixed: each agent's action computation per round [s]"
+    )
+
+    @model_serializer(mode="wrap")
+    def _defaults_of_compute_left_out(self, handler):
+        # keys added later leave the configuration hashes of older scenarios alone
+        data = handler(self)
+        for key, default in _COMPUTE_DEFAULTS.items():
+            if isinstance(data, dict) and data.get(key) == default:
+                data.pop(key)
+        return data
+
+
+_COMPUTE_DEFAULTS = {"compute": "none", "compute_helper_s": 0.0, "compute_agent_s": 0.0}
 
 
 class MessageConfig(Section):

@@ -19,10 +19,16 @@ Like the agent node it knows neither zenoh nor the wire format: :meth:`HelperNod
 takes one :class:`Event` (decoded and address-checked by the node host in ``cosim.net``) and
 returns :class:`Send` entries, or one :class:`Drop` for an event it refuses (``kind``,
 ``shape``, ``late``); it never raises for an event it refuses.
+
+Compute time: the helper measures the wall time of its batched computation of a round
+(``perf_counter`` around the message module and the downlinks' arrays) and keeps it with its
+round in :attr:`HelperNode.compute`, which the orchestrator reads for ``control.compute:
+measured``.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,8 +99,6 @@ class HelperNode:
         self.send_attention = bool(send_attention)
         self.wait_s = float(wait_s)
         if clock is None:
-            import time
-
             clock = time.perf_counter
         self.clock = clock
         self._shapes = {"uplink": ((self.embed_dim,),), "ul_end": ((self.n,), (2, self.n)),
@@ -105,6 +109,7 @@ class HelperNode:
         self.missing = 0  # UL_END said "delivered" but the bytes were not here (never expected)
         self.computed = 0
         self.last_scores: np.ndarray | None = None
+        self.compute: tuple[int, float] = (-1, 0.0)  # (round, seconds) of the last compute
         self.reset()
 
     def reset(self) -> None:
@@ -185,12 +190,14 @@ class HelperNode:
         self.pending = None
         self.round = rnd
         self.missing += int(np.count_nonzero(delivered & (self.x_round != rnd)))
+        started = time.perf_counter()
         with torch.inference_mode():
             m, scores = self.message_fn(torch.from_numpy(self.x), torch.from_numpy(flying))
         m = m.numpy()
         self.computed += 1
         out = [Send("dl", n, m[n].reshape(self.msg_shape), rnd, t_sim_s)
                for n in np.flatnonzero(flying).tolist()]  # a landed UAV gets no downlink
+        self.compute = (rnd, time.perf_counter() - started)
         if scores is not None:
             self.last_scores = scores.numpy()
             if self.send_attention:

@@ -8,16 +8,25 @@ take part: landed UAVs are silent, and no phase waits for them):
    UAV's rate at the uplink power; delivered ones are forwarded to the helper at their
    simulated delivery time, the rest aborted at the cap.
 3. :func:`helper_stage` -- ``UL_END`` (delivered and flying masks): the helper computes every
-   flying m^n from what it holds and sends them (and the attention scores when tracing).
+   flying m^n from what it holds and sends them (and the attention scores when tracing); with
+   ``control.compute`` its compute time passes on the clock before the DL phase starts.
 4. :func:`downlink_phase` -- the downlinks are timed the same way with the base-station power
    (``shuffled`` ablation: readdressed here) and forwarded; an agent acts as soon as its
    downlink arrives.
-5. :func:`act` -- ``DL_END`` to the agents whose downlink will not come; every action in.
-6. :func:`step_plant` -- Delta_k = max(T_min, UL phase + DL phase); each new action takes
-   effect when its agent has it, the previous one held until then; wind acts throughout.
+5. :func:`act` -- ``DL_END`` to the agents whose downlink will not come; every action in, and
+   (``control.compute``) each agent's compute time.
+6. :func:`step_plant` -- Delta_k = max(T_min, UL phase + helper compute + DL phase, the last
+   switch); each new action takes effect when its agent has it (its DL delivery, or the DL
+   phase end, plus its compute time), the previous one held until then; wind acts throughout.
 
 then :func:`bookkeep` (ages and energy by the link emulator, transit, losses, records, trace).
-Without a radio (``none``) stages 2-4 do nothing and the agents act on their own state at once.
+Without a radio (``none``) stages 2-4 do nothing and the agents act on their own state at once
+(after their compute time, with ``control.compute``).
+
+``control.compute``: ``none`` (computing takes no simulated time: the paper), ``fixed``
+(``compute_helper_s``, ``compute_agent_s`` per round) or ``measured`` (the wall time each node
+measured around its computation, read from the node object: in-process nodes only, as no frame
+carries it).
 """
 
 from __future__ import annotations
@@ -89,7 +98,10 @@ class RoundState:
     pos: np.ndarray  # (N, 2) at t_k
     flying: list[int]  # not arrived at t_k: the only UAVs that take part
     t_ul: float = 0.0  # end of the uplink phase (t_k without a radio)
+    t_dl0: float = 0.0  # start of the downlink phase: t_ul + the helper's compute time
     t_dl: float = 0.0  # end of the downlink phase
+    helper_s: float = 0.0  # the helper's compute time on the clock (control.compute)
+    agent_s: np.ndarray | None = None  # (N,) each agent's compute time on the clock
     asked: set = field(default_factory=set)  # got an observation
     answered: set = field(default_factory=set)  # whose action is awaited
     delivered: np.ndarray | None = None  # (N,) 1.0 where the uplink was delivered
@@ -122,7 +134,7 @@ def run_round(ctx: RoundContext, ep: EpisodeState, index: int, k: int) -> RoundI
     s = time.perf_counter()
     wall_round = bookkeep(ctx, ep, r, t_wall)
     st["bookkeeping+trace"] += time.perf_counter() - s
-    return RoundInfo(index, k, r.t_k, r.interval, r.t_ul - r.t_k, r.t_dl - r.t_ul,
+    return RoundInfo(index, k, r.t_k, r.interval, r.t_ul - r.t_k, r.t_dl - r.t_dl0,
                      bool(ep.world.done[0]), wall_round)
 
 
@@ -131,8 +143,9 @@ def start_round(ctx: RoundContext, ep: EpisodeState, k: int) -> RoundState:
     world = ep.world
     r = RoundState(k=k, t_k=ep.link.now, pos=world.position[0].double().numpy(),
                    flying=np.flatnonzero(~world.arrived[0].numpy()).tolist())
-    r.t_ul = r.t_dl = r.t_k
+    r.t_ul = r.t_dl0 = r.t_dl = r.t_k
     r.delivered = np.zeros(ctx.n, np.float32)
+    r.agent_s = np.zeros(ctx.n)
     # what each answer must carry as t_sim: the time of the frame it answers (an uplink or,
     # without a radio, an action: the observation's t_k)
     ep.inbox.expect_t_sim("ul" if ctx.radio else "act", r.flying, r.t_k)
@@ -185,6 +198,27 @@ def helper_stage(ctx: RoundContext, ep: EpisodeState, r: RoundState) -> None:
     ep.inbox.wait_for("dl", set(r.flying), helper_name)
     if ep.want_att:
         ep.inbox.wait_for("att", {"att"}, helper_name)
+    # the helper's compute time passes before its downlinks go on air
+    r.helper_s = _helper_compute_s(ctx, r)
+    r.t_dl0 = r.t_ul + r.helper_s
+    if r.helper_s > 0.0:
+        ep.link.advance_to(r.t_dl0)
+
+
+def _helper_compute_s(ctx: RoundContext, r: RoundState) -> float:
+    control = ctx.scenario.control
+    if control.compute == "fixed":
+        return float(control.compute_helper_s)
+    if control.compute == "measured":
+        return _measured_s(ctx.bus.node(helper_name(None)), r.k)
+    return 0.0
+
+
+def _measured_s(node, k: int) -> float:
+    """The wall time ``node`` measured around its computation of round ``k`` (0 when it did
+    not compute that round)."""
+    rnd, seconds = getattr(node, "compute", (-1, 0.0))
+    return float(seconds) if rnd == k else 0.0
 
 
 def downlink_phase(ctx: RoundContext, ep: EpisodeState, r: RoundState) -> None:
@@ -235,15 +269,24 @@ def act(ctx: RoundContext, ep: EpisodeState, r: RoundState) -> None:
     else:
         r.answered = set(r.asked)
     ep.inbox.wait_for("act", r.answered, uav_name)
+    control = ctx.scenario.control
     for m, (msg, *_rest) in ep.inbox.only("act", r.answered).items():
         ep.action[m] = msg.array
+        if control.compute == "fixed":
+            r.agent_s[m] = float(control.compute_agent_s)
+        elif control.compute == "measured":
+            r.agent_s[m] = _measured_s(ctx.bus.node(uav_name(m)), r.k)
 
 
 def step_plant(ctx: RoundContext, ep: EpisodeState, r: RoundState) -> None:
-    """6. Integrate Delta_k = max(T_min, UL + DL phase); each new action takes effect when
-    its agent has it (DESIGN.md timing model, step 4), the previous one held until then."""
+    """6. Integrate Delta_k = max(T_min, UL + helper compute + DL phase, the last switch);
+    each new action takes effect when its agent has it (DESIGN.md timing model, step 4), the
+    previous one held until then."""
     r.interval = max(float(ctx.scenario.control.min_interval_s), r.t_dl - r.t_k)
     r.switch = _switch_offsets(ctx, r)
+    if ctx.scenario.control.compute != "none" and r.flying:
+        # an agent still computing holds the round open until its action switches
+        r.interval = max(r.interval, float(r.switch[r.flying].max()))
     ep.link.advance_to(r.t_k + r.interval)
     ep.world.step(torch.from_numpy(ep.action).unsqueeze(0), r.interval,
                   switch_s=torch.from_numpy(r.switch).unsqueeze(0))
@@ -251,13 +294,16 @@ def step_plant(ctx: RoundContext, ep: EpisodeState, r: RoundState) -> None:
 
 
 def _switch_offsets(ctx: RoundContext, r: RoundState) -> np.ndarray:
-    """Per UAV, seconds after t_k at which its new action takes effect: UL phase + its DL
-    delay when delivered, the DL phase end otherwise (0 without a radio). Recorded on the
-    DL transfers (``switch_s``)."""
+    """Per UAV, seconds after t_k at which its new action takes effect: its DL delivery,
+    the DL phase end otherwise (0 without a radio), plus its compute time
+    (``control.compute``). Recorded on the DL transfers (``switch_s``)."""
     switch = np.full(ctx.n, r.t_dl - r.t_k)
     for t in r.dl_tr:
         if t.delivered:
             switch[t.uav] = t.t_deliver_s - r.t_k
+    if ctx.scenario.control.compute != "none":
+        switch += r.agent_s
+    for t in r.dl_tr:
         t.switch_s = float(switch[t.uav])
     return switch
 
@@ -285,8 +331,12 @@ def bookkeep(ctx: RoundContext, ep: EpisodeState, r: RoundState, t_wall: float) 
         ep.lost["att"] += 1
     ep.flying_rounds += len(r.flying)
     wall_round = time.perf_counter() - t_wall
+    acted = sorted(set(inbox.only("act", r.answered)))
+    agent_s = r.agent_s[acted] if acted else np.zeros(1)
     rnd = {"round": r.k, "t_s": r.t_k, "ul_phase_s": r.t_ul - r.t_k,
-           "dl_phase_s": r.t_dl - r.t_ul, "interval_s": r.interval,
+           "dl_phase_s": r.t_dl - r.t_dl0, "interval_s": r.interval,
+           "helper_compute_s": r.helper_s, "agent_compute_max_s": float(agent_s.max()),
+           "agent_compute_mean_s": float(agent_s.mean()),
            "flying": len(r.flying), "ul_delivered": int(r.delivered.sum()),
            "dl_delivered": len(r.got_dl), "ul_lost": lost["ul"], "dl_lost": lost["dl"],
            "act_lost": lost["act"], "wall_s": wall_round}

@@ -27,6 +27,17 @@ observation, no uplink, no downlink, no energy, and no phase waits for them):
    not delivered): ``switch_s`` of ``World.step``, recorded on its DL ``/link`` record. Until
    then the plant holds its previous action; wind acts throughout.
 
+Compute time (``control.compute``; ``none`` by default, the paper's: computing takes no
+simulated time). ``fixed`` charges ``compute_helper_s`` and ``compute_agent_s`` per round,
+``measured`` the wall time each node measured around its computation (``perf_counter``; read
+from the node objects, so in-process nodes only: the direct transport and zenoh threads; no
+frame carries it to a node process). The helper's time passes between the UL phase end and the
+DL phase start (the downlinks go on air after it); an agent's after its DL delivery (the DL
+phase end when aborted; its observation without a radio), so its action switches that much
+later; Delta_k also covers the last switch. ``/round`` records ``helper_compute_s``,
+``agent_compute_max_s`` and ``agent_compute_mean_s``. ``fixed`` repeats bit for bit on every
+transport; ``measured`` does not (it depends on the machine and its load).
+
 Without a radio (``none``, message size 0) a round is steps 1 and 5 only: no helper node, the
 agents act on their own state at once, Delta_k = T_min. ``message.ablation``: ``zero`` and
 ``frozen`` are applied by the agents (after decoding, before the head); ``shuffled`` by the
@@ -108,6 +119,10 @@ class Runtime:
         why = policy.mismatch(self.n, self.params.obs_dim)
         if why:
             raise ValueError(why)
+        if scenario.control.compute == "measured" and self.options.processes:
+            raise ValueError("control.compute: measured reads each node's compute time in this "
+                             "process: run the nodes in threads or with the direct transport "
+                             "(or use control.compute: fixed)")
         self.run_id = run_id or f"r{uuid.uuid4().hex[:10]}"
         self.keys = Keys(self.run_id)
         agents = policy.agents

@@ -19,6 +19,7 @@ __all__ = [
     "LINK_NULLABLE_FLOAT_FIELDS",
     "METADATA_NAME",
     "ROUND_FIELDS",
+    "ROUND_EXTRAS",
     "TOPICS",
     "TRACE_FORMAT",
 ]
@@ -150,7 +151,8 @@ _LINK_SPEC: dict[str, tuple[Any, dict]] = {
                                              "if none")),
     "switch_s": (to_float, _d(_NUM, "dl: seconds after the round start t_k at which the UAV's "
                                      "new action takes effect (t_deliver_s - t_k, or the DL "
-                                     "phase end - t_k when aborted); null on ul")),
+                                     "phase end - t_k when aborted, plus the agent's compute "
+                                     "time with control.compute); null on ul")),
 }
 LINK_FIELDS: tuple[str, ...] = tuple(_LINK_SPEC)
 LINK_CONVERTERS = tuple((k, conv) for k, (conv, _) in _LINK_SPEC.items())
@@ -159,8 +161,21 @@ _ROUND_SPEC: dict[str, tuple[Any, dict]] = {
     "round": (to_int, _d(_INT, "control round index k")),
     "t_s": (to_float, _d(_NUM, "simulation time at the start of the round [s]")),
     "ul_phase_s": (to_float, _d(_NUM, "uplink phase duration [s]")),
-    "dl_phase_s": (to_float, _d(_NUM, "downlink phase duration [s]")),
-    "interval_s": (to_float, _d(_NUM, "control interval max(T_min, UL + DL) [s]")),
+    "dl_phase_s": (to_float, _d(_NUM, "downlink phase duration [s], from its start (the UL "
+                                      "phase end plus the helper's compute time)")),
+    "interval_s": (to_float, _d(_NUM, "control interval max(T_min, UL + helper compute + DL, "
+                                      "the last action switch) [s]")),
+}
+#: optional /round fields the runtime writes (documented in the schema, not required)
+ROUND_EXTRAS: dict[str, dict] = {
+    "helper_compute_s": _d(_NUM, "the helper's compute time on the simulation clock, between "
+                                 "the UL phase end and the DL phase start [s] (0 with "
+                                 "control.compute none)"),
+    "agent_compute_max_s": _d(_NUM, "the largest agent compute time on the clock, after its "
+                                    "DL (or observation without a radio), over the agents "
+                                    "that acted [s]"),
+    "agent_compute_mean_s": _d(_NUM, "the mean agent compute time over the agents that acted "
+                                     "[s]"),
 }
 ROUND_FIELDS: tuple[str, ...] = tuple(_ROUND_SPEC)
 ROUND_CONVERTERS = tuple((k, conv) for k, (conv, _) in _ROUND_SPEC.items())
@@ -211,7 +226,7 @@ def _exact(*names: str) -> str:
 LINK_SCHEMA = _object_schema("uav_cosim.Link", "One UL or DL transfer.", _LINK_SPEC)
 ROUND_SCHEMA = _object_schema(
     "uav_cosim.Round", "One control round; extra numeric fields may follow.", _ROUND_SPEC,
-    additional={"type": "number"})
+    additional={"type": "number"}, extra_props=ROUND_EXTRAS)
 DROP_SCHEMA = _object_schema(
     "uav_cosim.Drop", "A dropped or malformed wire message.", _DROP_SPEC,
     additional={"type": ["number", "string", "boolean", "null"]})
