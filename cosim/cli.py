@@ -319,9 +319,10 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
     if args.live is not None:
         raise UserError("--live", "serves a single run, not the cells of a sweep; add "
                                   "--no-sweep to view the base configuration live", args.live)
-    if args.processes or args.listen or args.listen_insecure or args.wait_observers:
-        raise UserError("--processes / --listen / --wait-observers", "run one cell at a time "
-                        "(add --no-sweep or --only) to attach node processes or observers")
+    for dest in ("processes", "listen", "listen_insecure", "wait_observers"):
+        if getattr(args, dest):  # --only still runs a sweep (of fewer cells): --no-sweep
+            raise UserError(_flag(dest), "applies to a single run, not to the cells of a "
+                            "sweep; add --no-sweep (with --set KEY=VALUE for a cell's values)")
     if args.policy and len({c.scenario.method for c in plan(scn, args.only)}) > 1:
         raise UserError("--policy", "one file cannot serve several methods; use --policy-dir")
     options = {

@@ -362,3 +362,26 @@ def test_a_library_runtime_with_processes_gets_the_clis_layout(smoke_scenario, s
         groups = dict(rt.bus.processes.groups)
     layout = Layout(3, args.agents_per_process, helper=True, policy_bytes=0)
     assert len(groups) == layout.agent_processes == 1 and groups == {"uav0-2": [0, 1, 2]}
+
+
+@pytest.mark.parametrize("extra, flag", [
+    (["--processes"], "--processes"),
+    (["--listen", "tcp/127.0.0.1:7999"], "--listen"),
+    (["--listen-insecure", "tcp/127.0.0.1:7999"], "--listen-insecure"),
+])
+def test_a_sweep_with_processes_or_observers_is_told_what_works(tmp_path, capsys, extra, flag):
+    """The refusal suggests only what runs: --only keeps a sweep (of fewer cells) and is
+    refused again, so the message names --no-sweep alone, and taking it gets past the check."""
+    from cosim.cli import main
+
+    smoke = str(ROOT / "scenarios" / "smoke.yaml")
+    out = str(tmp_path / "x")
+    assert main(["run", smoke, "--out", out, "--only", "method=isha1", *extra]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"cosim run: error: {flag}: applies to a single run, not to the cells of a "
+                   "sweep; add --no-sweep (with --set KEY=VALUE for a cell's values)\n")
+    # the advice taken: past the sweep check (stopped at the missing policy file instead)
+    assert main(["run", smoke, "--out", out, "--no-sweep", "--set", "method=isha1",
+                 "--policy", str(tmp_path / "missing.pt"), *extra]) == 2
+    assert capsys.readouterr().err.startswith("cosim run: error: --policy")
+    assert not (tmp_path / "x").exists()
