@@ -180,6 +180,7 @@ def _refuse_conflicts(args) -> None:
     if args.listen and args.listen_insecure:
         raise UserError("--listen", "cannot be combined with --listen-insecure (one hub: either "
                                     "every session shows the run's credentials or none does)")
+    _refuse_bad_tls(args)
     _refuse_bad_wait(args)
     _parse_layout_and_live(args)
     if args.force and args.resume:
@@ -193,6 +194,28 @@ def _refuse_conflicts(args) -> None:
             if value is not None and value is not False and value != []:
                 raise UserError(_flag(dest), "applies to sweeps; --no-sweep runs the base "
                                              "configuration alone")
+
+
+def _refuse_bad_tls(args) -> None:
+    """--tls-cert / --tls-key / --tls-ca go with a tls/ endpoint and it with them; the files
+    are read now (args.tls: the checked TlsFiles, or None)."""
+    from cosim.net.auth import check_tls
+    from cosim.net.endpoints import is_tls
+
+    args.tls = None
+    flags = {"--tls-cert": args.tls_cert, "--tls-key": args.tls_key, "--tls-ca": args.tls_ca}
+    tls = [e for e in args.listen + args.listen_insecure if is_tls(e)]
+    if not tls:
+        for flag, value in flags.items():
+            if value is not None:
+                raise UserError(flag, "applies to a tls/ endpoint of --listen (e.g. --listen "
+                                      "tls/0.0.0.0:7447)", value)
+        return
+    if args.tls_cert is None or args.tls_key is None:
+        dest = "--listen" if tls[0] in args.listen else "--listen-insecure"
+        raise UserError(dest, "a tls/ endpoint needs --tls-cert FILE and --tls-key FILE (the "
+                              "certificate and key the run presents)", tls[0])
+    args.tls = check_tls(args.tls_cert, args.tls_key, args.tls_ca)
 
 
 def _refuse_bad_wait(args) -> None:
@@ -289,7 +312,7 @@ def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
     options = RuntimeOptions(transport=args.transport, processes=args.processes,
                              agents_per_process=args.agents_per_process,
                              listen=tuple(args.listen or args.listen_insecure or ()),
-                             listen_insecure=bool(args.listen_insecure))
+                             listen_insecure=bool(args.listen_insecure), tls=args.tls)
     live = _open_live(args)
     try:
         results = run_scenario(

@@ -55,13 +55,24 @@ def add_run_parser(sub, handler) -> None:
                    help="with --processes: agent nodes hosted per process, each still its own "
                         "node with its own keys and frames (default 8: N = 64 under 4 GiB)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447) so an outside zenoh "
-                        "client can observe the run; it must show the user and password the "
-                        "run writes to DIR/access.json (owner-readable); loopback only unless "
-                        "given")
+                   help="also listen on ENDPOINT (e.g. tcp/0.0.0.0:7447; tls/0.0.0.0:7447 with "
+                        "--tls-cert and --tls-key, encrypted, for other hosts) so an outside "
+                        "zenoh client can observe the run; it must show the user and password "
+                        "the run writes to DIR/access.json (owner-readable); loopback only "
+                        "unless given")
     g.add_argument("--listen-insecure", action="append", default=[], metavar="ENDPOINT",
                    help="like --listen, but any session may join without credentials (trusted "
                         "networks only)")
+    g.add_argument("--tls-cert", default=None, metavar="FILE",
+                   help="with a tls/ endpoint of --listen (e.g. tls/0.0.0.0:7447): the PEM "
+                        "certificate (chain) the run presents; it must name the host observers "
+                        "connect to")
+    g.add_argument("--tls-key", default=None, metavar="FILE",
+                   help="the PEM private key of --tls-cert (unencrypted)")
+    g.add_argument("--tls-ca", default=None, metavar="FILE",
+                   help="mutual TLS: observers must present a client certificate signed by this "
+                        "CA, which must also have signed --tls-cert; DIR/access.json names it as "
+                        "the CA to trust")
     g.add_argument("--wait-observers", type=int, default=None, metavar="K",
                    help="with --listen: before the first round, wait until K outside observers "
                         "hold a liveliness token on uavcosim/<run id>/observer/<name> (declared "

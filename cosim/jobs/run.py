@@ -42,6 +42,7 @@ from cosim.jobs.manifest import COMPLETE, is_complete, mark_complete, run_manife
 from cosim.jobs.outdir import claim_output_folder
 from cosim.jobs.progress import RunProgress
 from cosim.net.auth import write_access
+from cosim.net.endpoints import without_config
 from cosim.net.processes import Layout, available_memory_bytes
 from cosim.policy import Policy, load_shipped, shipped_path
 from cosim.runtime import EpisodeResult, Runtime, RuntimeOptions
@@ -249,7 +250,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     def manifest_now(interrupted: bool) -> dict:
         return run_manifest(
             scn, source=source, policy=policy, policy_path=ppath, episodes=episodes,
-            transport=transport, listen=options.listen, trace=trace, command=command,
+            transport=transport, listen=[without_config(e) for e in options.listen],
+            trace=trace, command=command,
             started=started, wall_time_s=time.perf_counter() - t0, interrupted=interrupted,
             run_id=run_id)
 
@@ -260,7 +262,8 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
             write_json_atomic(out / "manifest.json", {**manifest_now(True),
                                                       "episodes_completed": 0})
             if options.listen:  # what an outside observer needs to join
-                write_access(out / "access.json", rt.locators, rt.run_id, rt.credentials)
+                write_access(out / "access.json", rt.locators, rt.run_id, rt.credentials,
+                             options.tls)
                 print(f"cosim run: run id {rt.run_id}; observers join with "
                       f"{out / 'access.json'}", file=sys.stderr, flush=True)
             if wait_observers:

@@ -2,7 +2,8 @@
 
 zenoh itself reports a malformed endpoint only when a session opens, as an internal error from
 deep inside the run; :func:`endpoint_problem` says what is wrong with one before anything runs,
-and :func:`is_loopback` tells the endpoints that stay on this machine.
+and :func:`is_loopback` tells the endpoints that stay on this machine. A ``tls/`` endpoint takes
+its certificate files in its ``#config`` part (:func:`with_config`; cosim.net.auth.TlsFiles).
 """
 
 from __future__ import annotations
@@ -10,11 +11,12 @@ from __future__ import annotations
 import ipaddress
 import socket
 
-__all__ = ["HOST_PORT_PROTOCOLS", "endpoint_host", "endpoint_problem", "is_loopback"]
+__all__ = ["HOST_PORT_PROTOCOLS", "endpoint_host", "endpoint_problem", "is_loopback", "is_tls",
+           "with_config", "without_config"]
 
-# the link protocols this tool can listen on without further zenoh configuration (tls and
-# quic need certificates, which it does not set up); unixsock-stream takes a socket path
-HOST_PORT_PROTOCOLS = ("tcp", "udp", "ws")
+# the link protocols this tool can listen on (tls with the certificate files of --tls-cert and
+# --tls-key; quic, which needs them too, is not set up); unixsock-stream takes a socket path
+HOST_PORT_PROTOCOLS = ("tcp", "udp", "ws", "tls")
 PATH_PROTOCOLS = ("unixsock-stream",)
 _LOOPBACK_NAMES = {"localhost", "localhost.localdomain"}
 _FORM = "<protocol>/<host>:<port>, e.g. tcp/0.0.0.0:7447"
@@ -24,6 +26,20 @@ def _address(endpoint: str) -> str:
     # "tcp/127.0.0.1:7447", "tcp/[::1]:0", "tcp/localhost:7447#iface=lo", "udp/...?rel=0"
     addr = endpoint.split("/", 1)[1] if "/" in endpoint else endpoint
     return addr.split("?", 1)[0].split("#", 1)[0]
+
+
+def is_tls(endpoint: str) -> bool:
+    return endpoint.partition("/")[0] == "tls"
+
+
+def with_config(endpoint: str, config: str) -> str:
+    """``endpoint#config``; an endpoint that has a ``#config`` part already is kept as is."""
+    return endpoint if "#" in endpoint else f"{endpoint}#{config}"
+
+
+def without_config(endpoint: str) -> str:
+    """``endpoint`` without its ``#config`` part (the locator a session reports)."""
+    return endpoint.split("#", 1)[0]
 
 
 def endpoint_host(endpoint: str) -> str:

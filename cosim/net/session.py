@@ -87,6 +87,7 @@ def session_config(
     adminspace: bool | None = None,
     allow_remote: bool = False,
     auth: dict | None = None,
+    tls: dict | None = None,
 ) -> zenoh.Config:
     """A zenoh config with nothing implicit: no multicast scouting, no gossip, explicit endpoints.
 
@@ -100,7 +101,9 @@ def session_config(
     ``shared_memory``: zenoh's SHM transport optimisation (off: every byte goes over TCP).
     ``adminspace``: read-only admin space, needed by :func:`session_locators`; default on for
     sessions that listen. ``allow_remote``: accept non-loopback endpoints. ``auth``:
-    ``transport/auth/usrpwd`` (see cosim.net.auth).
+    ``transport/auth/usrpwd`` (see cosim.net.auth). ``tls``: entries of ``transport/link/tls``
+    for the session's ``tls/`` links, e.g. an observer's ``root_ca_certificate`` (see
+    cosim.net.auth.observer_tls; a hub's certificate goes in its endpoint's ``#config``).
     """
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"mode must be peer, client or router, got {mode!r}")
@@ -136,6 +139,8 @@ def session_config(
     put("adminspace/permissions", {"read": True, "write": False})
     if auth is not None:
         put("transport/auth/usrpwd", auth)
+    for key, value in (tls or {}).items():
+        put(f"transport/link/tls/{key}", value)
     if lease_ms is not None:
         lease_ms = int(lease_ms)
         if lease_ms < 100:

@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from cosim.net.auth import TlsFiles
+from cosim.net.endpoints import is_tls, with_config
 from cosim.net.processes import DEFAULT_AGENTS_PER_PROCESS
 
 __all__ = ["RuntimeOptions", "RoundInfo", "EpisodeResult", "episode_seed"]
@@ -30,6 +32,7 @@ class RuntimeOptions:
     node_threads: str = "per-node"  # in-process: a thread per node, or one "shared" thread
     listen: tuple[str, ...] = ()  # extra hub endpoints for outside observers
     listen_insecure: bool = False  # the hub takes sessions without credentials (trusted nets)
+    tls: TlsFiles | None = None  # the certificate files of the tls/ endpoints of ``listen``
     trace_attention: bool = True  # helper publishes attention scores (when a trace is written)
     node_timeout_s: float = 2.0  # wall deadline of one wait on a node
     unresponsive_timeout_s: float = 0.05  # deadline once a live node missed 3 waits in a row
@@ -50,6 +53,13 @@ class RuntimeOptions:
         if self.agents_per_process < 1:
             raise ValueError("agents_per_process must be >= 1")
         self.listen = tuple(self.listen or ())
+        if self.tls is not None:  # zenoh reads the files from the endpoint's #config
+            if not any(is_tls(e) for e in self.listen):
+                raise ValueError("tls applies to a tls/ endpoint in listen")
+            config = self.tls.endpoint_config()
+            self.listen = tuple(with_config(e, config) if is_tls(e) else e for e in self.listen)
+        elif any(is_tls(e) and "#" not in e for e in self.listen):
+            raise ValueError("a tls/ endpoint in listen needs tls=TlsFiles(...) (its certificate)")
 
 
 @dataclass
