@@ -150,6 +150,25 @@ def test_measured_compute_refuses_node_processes():
         Runtime(scn, _policy("isha1"), options=RuntimeOptions(processes=True))
 
 
+@pytest.mark.processes
+def test_cli_refuses_measured_compute_with_processes_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", str(SMOKE), "--no-sweep", "--processes",
+         "--episodes", "1", "--out", str(tmp_path / "r"), "--set", "control.compute=measured"],
+        capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    assert "control.compute" in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_compute_time_leaves_the_training_hash_alone():
+    # training flies the perfect, instant channel: compute time never enters it
+    assert training_hash(_scn(**FIXED)) == training_hash(S.load(SMOKE))
+
+
 # ---------------------------------------------------------------------------- the keys
 
 

@@ -225,6 +225,10 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     policy, ppath = load_policy(scn, policy_path, policy_option)
     options = options or RuntimeOptions()
     if options.processes:
+        if scn.control.compute == "measured":
+            raise UserError("control.compute", "measured reads each node's compute time in "
+                            "this process; with --processes no frame carries it (use fixed, "
+                            "or the threads transport)", "measured")
         check_layout(scn, policy, ppath, options.agents_per_process, memory_guard)
     episodes = int(scn.evaluation.episodes if episodes is None else episodes)
     if episodes < 1:
