@@ -385,3 +385,20 @@ def test_a_sweep_with_processes_or_observers_is_told_what_works(tmp_path, capsys
                  "--policy", str(tmp_path / "missing.pt"), *extra]) == 2
     assert capsys.readouterr().err.startswith("cosim run: error: --policy")
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.zenoh
+@pytest.mark.processes
+def test_listen_on_a_taken_port_is_one_line_exit_1(tmp_path):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = cosim("run", "scenarios/smoke.yaml", "--no-sweep", "--episodes", "1", "--no-trace",
+                    "--out", str(tmp_path / "r"), "--listen-insecure", f"tcp/127.0.0.1:{port}")
+    assert out.returncode == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("cosim run: error: cannot listen on ") and f":{port}" in last, last

@@ -70,7 +70,7 @@ def os_error_line(exc: OSError, out: str | None = None) -> str:
     """``<path>: <reason> (<ERRNO>)``; the output folder ``out`` stands in for the path when
     the error names none (a full disk is seen at a write, not at an open)."""
     where = exc.filename if exc.filename is not None else (
-        f"writing to --out {out}" if out else None)
+        f"writing to --out {out}" if out and exc.errno is not None else None)
     what = exc.strerror or str(exc) or type(exc).__name__
     code = f" ({errno.errorcode[exc.errno]})" if exc.errno in errno.errorcode else ""
     return f"{where}: {what}{code}" if where else f"{what}{code}"

@@ -26,6 +26,7 @@ left open keeps the process from exiting.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import queue
@@ -34,6 +35,7 @@ import struct
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import zenoh
@@ -178,8 +180,23 @@ def session_locators(session: zenoh.Session, timeout_s: float = 2.0) -> list[str
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
-    """``tcp/<host>:<port>`` with a port that was free a moment ago (racy; prefer port 0)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    """``tcp/<host>:<port>`` with a port that was free a moment ago (racy; prefer port 0),
+    drawn below the ephemeral range: a port the kernel gave for port 0 and got back is soon
+    given again (e.g. to the same run's own port-0 listener, which then takes it)."""
+    import random
+
+    low = 32768
+    with contextlib.suppress(OSError, ValueError):
+        low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    for _ in range(200):
+        port = random.randrange(max(1024, low - 12000), low)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return f"tcp/{host}:{port}"
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # a crowded machine
         s.bind((host, 0))
         return f"tcp/{host}:{s.getsockname()[1]}"
 
@@ -207,8 +224,15 @@ class Hub:
 
 
 def open_hub(listen=DEFAULT_LISTEN, *, mode: str = "peer", **kwargs) -> Hub:
-    """Open the hub session listening on ``listen`` and resolve its locators."""
-    session = open_session(mode, listen=listen, **kwargs)
+    """Open the hub session listening on ``listen`` and resolve its locators (an endpoint
+    that cannot be opened is an OSError naming it)."""
+    try:
+        session = open_session(mode, listen=listen, **kwargs)
+    except zenoh.ZError as exc:
+        shown = [str(e).split("#", 1)[0] for e in ([listen] if isinstance(listen, str)
+                                                   else listen)]
+        why = str(exc).splitlines()[0].split(" at /", 1)[0][:200]
+        raise OSError(f"cannot listen on {', '.join(shown)}: {why}") from None
     try:
         return Hub(session, session_locators(session))
     except BaseException:
