@@ -196,9 +196,7 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
             except OSError:
                 continue
             return f"tcp/{host}:{port}"
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # a crowded machine
-        s.bind((host, 0))
-        return f"tcp/{host}:{s.getsockname()[1]}"
+    raise OSError(f"no free TCP port found on {host} below {low}")
 
 
 @dataclass
