@@ -1,5 +1,6 @@
 """The live view: the running co-simulation served to the Foxglove app over its WebSocket
-protocol (``foxglove.websocket.v1``), with the server of the ``foxglove-sdk`` package.
+protocol (subprotocol ``foxglove.sdk.v1``, the new name of ``foxglove.websocket.v1``), with the
+server of the ``foxglove-sdk`` package.
 
 The channels are the trace's own: :func:`cosim.trace.writer.channel_definitions` gives the
 topics, schema names, schemas and encodings that every MCAP trace declares, and every message
