@@ -240,3 +240,15 @@ def test_an_unreadable_key_is_named(tmp_path, capsys, pki):
                str(key)])
     assert rc == 2
     assert capsys.readouterr().err.startswith("cosim run: error: --tls-key: cannot be read (")
+
+
+def test_the_runs_own_nodes_never_connect_to_the_tls_listener():
+    # zenoh may list the TLS listener first; the nodes hold no certificate for it
+    from cosim.net.bus import node_endpoint
+
+    listen = ["tls/127.0.0.1:30931#root_ca_certificate=/x/ca.pem;listen_certificate=/x/s.pem"]
+    locators = ["tls/127.0.0.1:30931", "tcp/127.0.0.1:40001"]
+    assert node_endpoint(locators, listen) == "tcp/127.0.0.1:40001"
+    assert node_endpoint(list(reversed(locators)), listen) == "tcp/127.0.0.1:40001"
+    assert node_endpoint(["tcp/127.0.0.1:7447", "tcp/127.0.0.1:40001"],
+                         ["tcp/127.0.0.1:7447"]) == "tcp/127.0.0.1:40001"

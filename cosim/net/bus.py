@@ -138,6 +138,16 @@ class DirectBus:
         pass
 
 
+def node_endpoint(locators: list[str], listen: list[str]) -> str:
+    """The hub locator the run's own nodes connect to: the default loopback TCP listener, not
+    an extra (observer) one, whatever order zenoh lists them in (an extra endpoint may carry
+    #config, e.g. TLS files, that its locator does not)."""
+    extra = {e.split("#", 1)[0] for e in listen}
+    loop = [e for e in locators if ("127.0.0.1" in e or "[::1]" in e)
+            and e.startswith("tcp/") and e.split("#", 1)[0] not in extra]
+    return (loop or locators)[0]
+
+
 class ZenohBus:
     """The emulator's hub session (listening on loopback and on ``listen``), an inbox on
     ``*/tx/*``, publishers to the nodes and the liveliness watcher. The nodes run in threads
@@ -178,10 +188,7 @@ class ZenohBus:
                 self.auth.close()
             raise
         self.locators = list(self.hub.locators)
-        # nodes connect to the default loopback listener, not to the extra (observer) ones
-        loop = [e for e in self.locators if ("127.0.0.1" in e or "[::1]" in e)
-                and e not in listen]
-        self.endpoint = (loop or self.locators)[0]
+        self.endpoint = node_endpoint(self.locators, listen)
 
     # ------------------------------------------------------------------ nodes
     def start_nodes(self, plan: NodePlan) -> None:
