@@ -11,6 +11,7 @@ import sys
 import time
 
 import pytest
+from zenoh_tools import observe_until_exit
 
 from cosim import scenario as S
 from cosim.net import wire
@@ -44,7 +45,6 @@ def test_an_observer_that_joined_sees_reset_and_round_0(tmp_path, smoke_policies
     out = tmp_path / "run"
     proc = _cosim_run(out, str(smoke_policies / "isha1.pt"), "--listen", listen,
                       "--wait-observers", "1", "--wait-observers-timeout", "60")
-    got: list[tuple[str, bytes]] = []
     try:
         assert _until(lambda: (out / "access.json").exists(), 60), proc.stderr
         endpoints, run_id, creds = read_access(out / "access.json")
@@ -54,13 +54,7 @@ def test_an_observer_that_joined_sees_reset_and_round_0(tmp_path, smoke_policies
         time.sleep(1.0)  # the run waits: nothing is flown yet
         assert proc.poll() is None
         session = open_client(listen, auth=creds.client_config())
-        sub = session.declare_subscriber(
-            keys.all(), lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
-        token = session.liveliness().declare_token(keys.observer("test"))
-        _, err = proc.communicate(timeout=120)
-        token.undeclare()
-        sub.undeclare()
-        session.close()
+        got, err = observe_until_exit(session, keys, proc, "test", 120)
     finally:
         proc.kill()
     assert proc.returncode == 0, err

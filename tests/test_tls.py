@@ -22,6 +22,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
+from zenoh_tools import observe_until_exit
 
 from cosim import scenario as S
 from cosim.net import wire
@@ -144,7 +145,6 @@ def test_mutual_tls_run_sends_its_frames_to_the_observer_with_ca_and_credentials
                       "--tls-cert", str(pki / "server.pem"), "--tls-key", str(pki / "server.key"),
                       "--tls-ca", str(pki / "ca.pem"), "--wait-observers", "1",
                       "--wait-observers-timeout", "90")
-    got: list[tuple[str, bytes]] = []
     try:
         end = time.monotonic() + 90
         while not (out / "access.json").exists() and time.monotonic() < end:
@@ -172,13 +172,7 @@ def test_mutual_tls_run_sends_its_frames_to_the_observer_with_ca_and_credentials
             _observer(endpoint, observer_tls(access["tls"], *client))
         keys = Keys(run_id)
         session = _observer(endpoint, observer_tls(access["tls"], *client), auth)
-        sub = session.declare_subscriber(
-            keys.all(), lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
-        token = session.liveliness().declare_token(keys.observer("tls"))
-        _, err = proc.communicate(timeout=180)
-        token.undeclare()
-        sub.undeclare()
-        session.close()
+        got, err = observe_until_exit(session, keys, proc, "tls", 180)
     finally:
         proc.kill()
     assert proc.returncode == 0, err

@@ -234,3 +234,22 @@ def measure_roundtrip(
                 pass
     return {"one_way": one_way, "round_trip": round_trip}
 
+
+
+def observe_until_exit(session: zenoh.Session, keys: Keys, proc, name: str,
+                       timeout_s: float) -> tuple[list[tuple[str, bytes]], str]:
+    """As an outside observer named ``name``: subscribe to every key of the run, hold an
+    observer liveliness token (which releases a run started with --wait-observers), and
+    collect ``(key, payload)`` until the run process ``proc`` exits; returns them and its
+    stderr. Closes ``session``."""
+    got: list[tuple[str, bytes]] = []
+    sub = session.declare_subscriber(
+        keys.all(), lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    token = session.liveliness().declare_token(keys.observer(name))
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    finally:
+        token.undeclare()
+        sub.undeclare()
+        session.close()
+    return got, err
