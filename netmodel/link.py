@@ -53,6 +53,15 @@ def airtime_energy_j(p_tx_dbm, airtime_s):
     return _out(dbm_to_w(p_tx_dbm) * np.asarray(airtime_s, dtype=float))
 
 
+def _expected_pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz):
+    """The "expected" channel: P_LoS-weighted mean of the LoS and NLoS losses in dB, and its
+    state P_LoS >= 0.5."""
+    p = los_probability(d2d_m, h_uav_m)
+    pl = (p * pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, True)
+          + (1.0 - p) * pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, False))
+    return pl, np.asarray(p) >= 0.5
+
+
 def link_pathloss_db(
     los_model: str,
     d2d_m,
@@ -80,11 +89,7 @@ def link_pathloss_db(
     elif los_model in ("los", "nlos"):
         los = np.full(shape, los_model == "los")
     else:
-        p = los_probability(d2d_m, h_uav_m)
-        pl_los = pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, True)
-        pl_nlos = pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, False)
-        pl = p * pl_los + (1.0 - p) * pl_nlos
-        los = np.asarray(p) >= 0.5
+        pl, los = _expected_pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz)
         if shadowing:
             if rng is None:
                 raise ValueError("shadowing=True needs a seeded numpy Generator as rng")
@@ -121,12 +126,8 @@ def consistent_pathloss_db(
         los = normal_cdf(los_gauss) < los_probability(d2d_m, h_uav_m)
     elif los_model in ("los", "nlos"):
         los = np.full(shape, los_model == "los")
-    else:
-        los = np.asarray(los_probability(d2d_m, h_uav_m)) >= 0.5
     if los_model == "expected":
-        p = los_probability(d2d_m, h_uav_m)
-        pl = (p * pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, True)
-              + (1.0 - p) * pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, False))
+        pl, los = _expected_pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz)
     else:
         pl = pathloss_db(d2d_m, h_uav_m, h_bs_m, fc_ghz, los)
     los = np.broadcast_to(los, shape)
