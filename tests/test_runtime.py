@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 import zenoh
+from zenoh_tools import probe_until_seen
 
 from agents.node import ActorWeights
 from cosim import scenario as S
@@ -211,12 +212,7 @@ def test_zenoh_round_trip_carries_the_exact_bytes():
         got: list = []
         sub = obs.declare_subscriber(f"{rt.keys.root}/**",
                                      lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
-        probe = declare_publisher(rt.bus.hub.session, f"{rt.keys.root}/probe")
-        deadline = time.perf_counter() + 5.0
-        while not got and time.perf_counter() < deadline:  # the observer is subscribed
-            probe.put(b"probe")
-            time.sleep(0.02)
-        assert got
+        assert probe_until_seen(rt.bus.hub.session, rt.keys.root, lambda: got)  # subscribed
         try:
             res = rt.run_episode(0, max_rounds=3)
             time.sleep(0.1)
@@ -423,12 +419,7 @@ def test_frames_with_a_wrong_t_sim_change_no_metric():
             forged.append(k)
 
         sub = attacker.declare_subscriber(f"{keys.root}/**", lie)
-        probe = declare_publisher(rt.bus.hub.session, f"{keys.root}/probe")
-        deadline = time.perf_counter() + 5.0
-        while not forged and time.perf_counter() < deadline:  # the peer is subscribed
-            probe.put(b"probe")
-            time.sleep(0.02)
-        assert forged
+        assert probe_until_seen(rt.bus.hub.session, keys.root, lambda: forged)  # subscribed
         try:
             res = rt.run_episode(0, max_rounds=8)
             time.sleep(0.2)

@@ -253,3 +253,14 @@ def observe_until_exit(session: zenoh.Session, keys: Keys, proc, name: str,
         sub.undeclare()
         session.close()
     return got, err
+
+
+def probe_until_seen(hub: zenoh.Session, root: str, seen, timeout_s: float = 5.0) -> bool:
+    """Publish ``root/probe`` from the hub until ``seen()`` says an outside subscriber got
+    something (it is then subscribed), or ``timeout_s`` passes; returns ``seen()``."""
+    probe = declare_publisher(hub, f"{root}/probe")
+    deadline = time.perf_counter() + timeout_s
+    while not seen() and time.perf_counter() < deadline:
+        probe.put(b"probe")
+        time.sleep(0.02)
+    return bool(seen())
