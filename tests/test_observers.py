@@ -6,12 +6,10 @@ the deadline with one line and exit code 1."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
 
 import pytest
-from zenoh_tools import observe_until_exit
+from zenoh_tools import observe_until_exit, smoke_run_process
 
 from cosim import scenario as S
 from cosim.net import wire
@@ -22,11 +20,6 @@ from cosim.net.session import free_tcp_endpoint, open_client
 SMOKE = str(S.builtin_path("smoke"))
 
 
-def _cosim_run(out, policy, *extra):
-    return subprocess.Popen(
-        [sys.executable, "-m", "cosim.cli", "run", SMOKE, "--no-sweep", "--episodes", "1",
-         "--policy", policy, "--quiet", "--no-trace", "--out", str(out), *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _until(condition, timeout_s: float) -> bool:
@@ -43,7 +36,7 @@ def _until(condition, timeout_s: float) -> bool:
 def test_an_observer_that_joined_sees_reset_and_round_0(tmp_path, smoke_policies):
     listen = free_tcp_endpoint()
     out = tmp_path / "run"
-    proc = _cosim_run(out, str(smoke_policies / "isha1.pt"), "--listen", listen,
+    proc = smoke_run_process(out, str(smoke_policies / "isha1.pt"), "--listen", listen,
                       "--wait-observers", "1", "--wait-observers-timeout", "60")
     try:
         assert _until(lambda: (out / "access.json").exists(), 60), proc.stderr
@@ -74,7 +67,7 @@ def test_an_observer_that_joined_sees_reset_and_round_0(tmp_path, smoke_policies
 @pytest.mark.processes
 def test_no_observer_by_the_deadline_is_one_line_and_exit_1(tmp_path, smoke_policies):
     out = tmp_path / "run"
-    proc = _cosim_run(out, str(smoke_policies / "isha1.pt"), "--listen", free_tcp_endpoint(),
+    proc = smoke_run_process(out, str(smoke_policies / "isha1.pt"), "--listen", free_tcp_endpoint(),
                       "--wait-observers", "2", "--wait-observers-timeout", "1.5")
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 1, err

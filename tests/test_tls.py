@@ -11,8 +11,6 @@ import datetime
 import ipaddress
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,7 +20,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
-from zenoh_tools import observe_until_exit
+from zenoh_tools import observe_until_exit, smoke_run_process
 
 from cosim import scenario as S
 from cosim.net import wire
@@ -127,11 +125,6 @@ def test_a_tls_hub_is_joined_only_by_sessions_that_trust_its_ca(pki):
     assert self_signed.trust == str(pki / "self.pem")  # what an observer trusts: itself
 
 
-def _cosim_run(out: Path, policy: str, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "cosim.cli", "run", SMOKE, "--no-sweep", "--episodes", "1",
-         "--policy", policy, "--quiet", "--no-trace", "--out", str(out), *extra],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 @pytest.mark.zenoh
@@ -141,7 +134,7 @@ def test_mutual_tls_run_sends_its_frames_to_the_observer_with_ca_and_credentials
         tmp_path, pki, smoke_policies):
     endpoint = _tls_port()
     out = tmp_path / "run"
-    proc = _cosim_run(out, str(smoke_policies / "isha1.pt"), "--listen", endpoint,
+    proc = smoke_run_process(out, str(smoke_policies / "isha1.pt"), "--listen", endpoint,
                       "--tls-cert", str(pki / "server.pem"), "--tls-key", str(pki / "server.key"),
                       "--tls-ca", str(pki / "ca.pem"), "--wait-observers", "1",
                       "--wait-observers-timeout", "90")

@@ -264,3 +264,18 @@ def probe_until_seen(hub: zenoh.Session, root: str, seen, timeout_s: float = 5.0
         probe.put(b"probe")
         time.sleep(0.02)
     return bool(seen())
+
+
+def smoke_run_process(out, policy: str, *extra: str):
+    """A real ``cosim run`` of the smoke scenario (one episode, no trace) as a subprocess, for
+    tests that watch it from outside."""
+    import subprocess
+    import sys
+
+    from cosim import scenario
+
+    return subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", str(scenario.builtin_path("smoke")),
+         "--no-sweep", "--episodes", "1", "--policy", policy, "--quiet", "--no-trace",
+         "--out", str(out), *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
