@@ -115,16 +115,49 @@ class Policy:
 
     def misfit(self, num_uavs: int, obs_dim: int, source: str | None = None) -> UserError | None:
         """:meth:`mismatch` as the error to raise (its key: the scenario key at fault);
-        ``source`` (e.g. ``"policy isha1.pt"``) is said after the message."""
+        ``source`` (e.g. ``"policy isha1.pt"``) is said after the message. A policy flies
+        another N than it was trained for only with shared parameters and a message whose
+        size does not grow with N (see :meth:`for_uavs`)."""
         after = f" ({source})" if source else ""
-        if self.num_uavs != num_uavs:
-            return UserError("world.num_uavs", f"the policy is for {self.num_uavs} UAVs, the "
-                                               f"scenario has {num_uavs}{after}")
         if self.agents.obs_dim != obs_dim:
             return UserError("world.observe_position", f"the policy observes "
                              f"{self.agents.obs_dim} values, the scenario's observations have "
                              f"{obs_dim}{after}")
+        if self.num_uavs == num_uavs:
+            return None
+        trained = f"the policy was trained for {self.num_uavs} UAVs, the scenario has {num_uavs}"
+        if not self.agents.shared:
+            return UserError("world.num_uavs", f"{trained}, and its weights are per agent "
+                             f"(only a policy trained with training.share_parameters: true "
+                             f"flies another N){after}")
+        method = Method.parse(self.method)
+        if method.message_dim(num_uavs) != method.message_dim(self.num_uavs):
+            return UserError("world.num_uavs", f"{trained}: {self.method}'s message carries "
+                             f"the other N - 1 embeddings, so its size ({self.helper.message_dim}"
+                             f" floats) is fixed by N at training; a shared {self.method} "
+                             f"policy flies only the N it was trained for{after}")
+        problem = method.agents_problem(num_uavs)
+        if problem is not None:
+            return UserError("world.num_uavs", f"{trained}: {problem}{after}")
         return None
+
+    def for_uavs(self, num_uavs: int, obs_dim: int | None = None,
+                 source: str | None = None) -> Policy:
+        """These networks for a world of ``num_uavs`` UAVs: ``self`` at the trained N; a
+        shared-parameter policy rebuilt for another N (the same weights: with one set for
+        every agent and a message of fixed size, nothing in them depends on N); else the
+        :meth:`misfit` error."""
+        misfit = self.misfit(num_uavs, self.agents.obs_dim if obs_dim is None else obs_dim,
+                             source)
+        if misfit is not None:
+            raise misfit
+        if num_uavs == self.num_uavs:
+            return self
+        state = self.to_state()
+        state["num_uavs"] = int(num_uavs)
+        state["meta"] = {**state["meta"],
+                         "trained_num_uavs": self.meta.get("trained_num_uavs", self.num_uavs)}
+        return Policy.from_state(state, source or "<policy>")
 
     def to_state(self, execution_only: bool = False) -> dict[str, Any]:
         """Plain data. ``execution_only`` keeps what a UAV and the helper need to fly: the

@@ -118,9 +118,7 @@ def rollout(
     if messages not in ABLATIONS:
         raise UserError("--messages", f"must be one of {', '.join(ABLATIONS)}", messages)
     params = scn.world
-    misfit = policy.misfit(params.num_uavs, params.obs_dim)
-    if misfit is not None:
-        raise misfit
+    policy = policy.for_uavs(params.num_uavs, params.obs_dim)  # a shared policy flies any N
     base = int(scn.seed if seed is None else seed)
     gen = torch.Generator().manual_seed(base + (EVAL_SEED_OFFSET if offset is None else offset))
     shuffle_gen = torch.Generator().manual_seed(base + _SHUFFLE_STREAM)

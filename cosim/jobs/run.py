@@ -165,19 +165,17 @@ def load_policy(scn, path: str | None, option: str = "--policy") -> tuple[Policy
         ppath = shipped_path(scn.method, scn.name)
     else:
         policy, ppath = Policy.load(path, option), Path(path)
-    check_policy(scn, policy, ppath)
-    return policy, ppath
+    return check_policy(scn, policy, ppath), ppath
 
 
-def check_policy(scn, policy: Policy, ppath: Path) -> None:
-    """A :class:`UserError` unless ``policy`` (from the file ``ppath``) can fly ``scn``."""
+def check_policy(scn, policy: Policy, ppath: Path) -> Policy:
+    """``policy`` (from the file ``ppath``) for ``scn``'s N (see :meth:`Policy.for_uavs`); a
+    :class:`UserError` unless it can fly ``scn``."""
     if policy.method != scn.method:
         raise UserError("method", f"the policy {ppath.name} is for {policy.method!r}, the "
                         f"scenario says {scn.method!r}; pass --set method={policy.method}",
                         scn.method)
-    misfit = policy.misfit(scn.world.num_uavs, scn.world.obs_dim, f"policy {ppath.name}")
-    if misfit is not None:
-        raise misfit
+    return policy.for_uavs(scn.world.num_uavs, scn.world.obs_dim, f"policy {ppath.name}")
 
 
 def check_policy_dir(folder: str | Path, methods, option: str = "--policy-dir") -> dict[str, Path]:

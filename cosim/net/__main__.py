@@ -43,6 +43,8 @@ def _arguments(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--policy", required=True, help="policy file (.pt)")
     ap.add_argument("--node", choices=("agent", "helper"), required=True)
     ap.add_argument("--uavs", default="0", help="agent indices hosted here, e.g. 0,1 or 0-7")
+    ap.add_argument("--num-uavs", type=int, default=None,
+                    help="UAVs in the run (default: the policy's; a shared policy flies any N)")
     ap.add_argument("--dtype", default="float32", choices=sorted(wire.DTYPES))
     ap.add_argument("--attention", action="store_true", help="helper: publish the scores")
     ap.add_argument("--stochastic", action="store_true", help="agents: sample actions")
@@ -65,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(max(1, args.threads))
     warm_math_kernels()  # before any threaded math: see cosim.mathkernels
     policy = Policy.load(args.policy)
+    if args.num_uavs is not None:
+        policy = policy.for_uavs(args.num_uavs)
     plan = NodePlan(policy, policy.num_uavs, radio=args.node == "helper", dtype=args.dtype,
                     deterministic=not args.stochastic, seed=args.seed, ablation=args.ablation,
                     send_attention=args.attention, policy_path=args.policy)

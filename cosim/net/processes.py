@@ -120,7 +120,8 @@ class NodeProcesses:
         self._tmpdirs: list[tempfile.TemporaryDirectory] = []
         self.log_dir = self._log_dir(log_dir)
         base = [sys.executable, "-m", "cosim.net", "--connect", connect, "--run-id", run_id,
-                "--policy", str(self._policy_file()), "--dtype", plan.dtype,
+                "--policy", str(self._policy_file()), "--num-uavs", str(plan.n),
+                "--dtype", plan.dtype,
                 "--lease-ms", str(lease_ms), "--seed", str(plan.seed),
                 "--ablation", plan.ablation]
         if not plan.deterministic:

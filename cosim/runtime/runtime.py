@@ -107,7 +107,6 @@ class Runtime:
     def __init__(self, scenario, policy, *, policy_path: str | os.PathLike | None = None,
                  options: RuntimeOptions | None = None, channel=None, run_id: str | None = None):
         self.scenario = scenario
-        self.policy = policy
         self.policy_path = None if policy_path is None else Path(policy_path)
         self.options = options or RuntimeOptions()
         self.fixed_channel = channel
@@ -119,6 +118,7 @@ class Runtime:
         why = policy.mismatch(self.n, self.params.obs_dim)
         if why:
             raise ValueError(why)
+        self.policy = policy = policy.for_uavs(self.n)  # a shared policy flies any N
         if scenario.control.compute == "measured" and self.options.processes:
             raise ValueError("control.compute: measured reads each node's compute time in this "
                              "process: run the nodes in threads or with the direct transport "

@@ -1,0 +1,97 @@
+"""A shared-parameter policy flies any N (`Policy.for_uavs`): the same weights rebuilt for
+another number of UAVs, in evaluation and in the co-simulation (direct calls, node processes);
+Vanilla, whose message grows with N, and per-agent policies are refused naming
+`world.num_uavs`."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+import torch
+
+from cosim import scenario as S
+from cosim.cli import main
+from cosim.errors import UserError
+from cosim.policy import Policy, load_shipped
+
+CROSSING = str(S.builtin_path("crossing"))
+
+
+@pytest.fixture(scope="module")
+def shared_isha1():
+    pol = load_shipped("isha1", "crossing")
+    assert pol.agents.shared and pol.num_uavs == 8
+    return pol
+
+
+def test_the_rebuilt_policy_is_the_same_networks(shared_isha1):
+    """At N = 16 with the 8 extra UAVs landed (silent: they enter nobody's message), the first
+    8 get the messages and actions the N = 8 policy gives them. The extra UAVs are then
+    switched on: the messages of the first 8 move, so the rebuilt helper does read them."""
+    big = shared_isha1.for_uavs(16)
+    assert big.num_uavs == 16 and big.meta["trained_num_uavs"] == 8
+    assert shared_isha1.for_uavs(8) is shared_isha1
+    g = torch.Generator().manual_seed(3)
+    obs = torch.randn(5, 16, shared_isha1.agents.obs_dim, generator=g)
+    flying = torch.zeros(5, 16, dtype=torch.bool)
+    flying[:, :8] = True
+    with torch.no_grad():
+        x8 = shared_isha1.agents.actor_embed(obs[:, :8])
+        m8 = shared_isha1.helper("policy", x8)[0]
+        mean8, _ = shared_isha1.agents.policy_params(x8, m8)
+        x16 = big.agents.actor_embed(obs)
+        m16 = big.helper("policy", x16, flying)[0]
+        mean16, _ = big.agents.policy_params(x16, m16)
+        m_all = big.helper("policy", x16)[0]
+    assert torch.allclose(m16[:, :8], m8, atol=1e-5)
+    assert torch.allclose(mean16[:, :8], mean8, atol=1e-5)
+    assert (m_all[:, :8] - m8).abs().max() > 1e-2
+
+
+def test_vanilla_and_per_agent_policies_are_refused_at_another_n(tmp_path, capsys):
+    scn = S.load(CROSSING)
+    van = Policy.fresh("vanilla", 8, obs_dim=scn.world.obs_dim, share_parameters=True)
+    with pytest.raises(UserError, match="world.num_uavs.*vanilla's message carries"):
+        van.for_uavs(16)
+    per_agent = Policy.fresh("isha1", 8, obs_dim=scn.world.obs_dim)
+    with pytest.raises(UserError, match="world.num_uavs.*per agent"):
+        per_agent.for_uavs(4)
+    isha3 = Policy.fresh("isha3", 8, obs_dim=scn.world.obs_dim, share_parameters=True)
+    with pytest.raises(UserError, match="world.num_uavs.*at least 4 agents"):
+        isha3.for_uavs(3)
+    path = tmp_path / "vanilla.pt"
+    van.save(path)
+    rc = main(["run", CROSSING, "--out", str(tmp_path / "x"), "--quiet", "--no-sweep",
+               "--set", "method=vanilla", "--policy", str(path), "--set", "world.num_uavs=4"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "world.num_uavs" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()
+
+
+def _run(tmp_path, name, n, *extra):
+    out = tmp_path / name
+    rc = main(["run", CROSSING, "--out", str(out), "--episodes", "1", "--set", "method=isha1",
+               "--quiet", "--no-sweep", "--no-trace", "--set", f"world.num_uavs={n}",
+               "--set", "world.horizon_s=8", *extra])
+    assert rc == 0
+    return pd.read_csv(out / "episodes.csv")
+
+
+@pytest.mark.slow
+def test_the_shipped_shared_policy_flies_4_8_and_16_in_the_cosimulation(tmp_path):
+    for n in (4, 8, 16):
+        ep = _run(tmp_path, f"n{n}", n, "--transport", "direct")
+        assert len(ep) == 1 and ep.loc[0, "rounds"] > 5
+        assert ep.loc[0, "energy_dl_j"] > 0  # every UAV's downlink went out at this N
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_node_processes_rebuild_the_shared_policy_for_the_runs_n(tmp_path):
+    """The node processes load the N = 8 file and rebuild it for N = 4 (`--num-uavs`): the same
+    physics as direct calls."""
+    cols = ["travel_time_mean_s", "collision_risk", "rounds", "energy_ul_j", "energy_dl_j"]
+    direct = _run(tmp_path, "direct", 4, "--transport", "direct")
+    procs = _run(tmp_path, "procs", 4, "--processes", "--agents-per-process", "2")
+    pd.testing.assert_frame_equal(procs[cols], direct[cols])
