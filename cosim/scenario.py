@@ -29,6 +29,7 @@ from agents.spaces import OBS_DIM
 from cosim.dotted import apply_overrides
 from cosim.errors import ScenarioError, short_repr, shorten
 from cosim.scenario_radio import RadioConfig
+from cosim.scenario_scale import scale_crossing_to_n
 from cosim.schema_types import (
     NO_BOOL,
     KeyedError,
@@ -71,6 +72,10 @@ class StartConfig(Section):
     crossing_angle_jitter: Annotated[float, Field(ge=0.0, le=1.0), NO_BOOL] = Field(
         0.0, description="crossing: fraction of its slot (2 pi / N) a start angle is spread over"
     )
+    crossing_reference_uavs: PositiveInt | None = Field(
+        None, description="crossing: the N the radius, its jitter and world.horizon_s are "
+        "written for; at another world.num_uavs they grow with sqrt(N / this) (cosim."
+        "scenario_scale); null: used as written")
     crossing_destination_jitter: Annotated[float, Field(ge=0.0, le=1.0), NO_BOOL] = Field(
         0.0, description="crossing: destination angle spread uniformly by +- this x 90 degrees "
         "around the antipodal point (0: antipodal; >0: routes cross off-centre, at places a UAV "
@@ -140,6 +145,11 @@ class WorldConfig(Section):
         False, description="add the UAV's own position to its observation (needed when "
         "destinations differ: the offset to its destination no longer says where it is)"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _crossing_at_this_n(cls, data):
+        return scale_crossing_to_n(data, cls.model_fields, StartConfig.model_fields)
 
     @field_validator("area_m")
     @classmethod

@@ -95,3 +95,37 @@ def test_node_processes_rebuild_the_shared_policy_for_the_runs_n(tmp_path):
     direct = _run(tmp_path, "direct", 4, "--transport", "direct")
     procs = _run(tmp_path, "procs", 4, "--processes", "--agents-per-process", "2")
     pd.testing.assert_frame_equal(procs[cols], direct[cols])
+
+
+# ------------------------------------------------------------------ the geometry at another N
+def _crossing_at(n, *extra):
+    return S.load(CROSSING, ["world.start.crossing_reference_uavs=8", f"world.num_uavs={n}",
+                             *extra])
+
+
+def test_the_crossing_circle_grows_with_the_root_of_n():
+    """Radius, its jitter and the horizon grow with sqrt(N / 8); the validated scenario holds
+    the values for its N (reloading it changes nothing); a sweep over N scales each cell."""
+    ref = _crossing_at(8).world
+    for n in (4, 12, 16):
+        w = _crossing_at(n).world
+        f = (n / 8) ** 0.5
+        assert w.start.crossing_radius_m == pytest.approx(ref.start.crossing_radius_m * f)
+        assert w.start.crossing_radius_jitter_m == pytest.approx(
+            ref.start.crossing_radius_jitter_m * f)
+        assert w.horizon_s == pytest.approx(ref.horizon_s * f)
+        assert w.start.crossing_reference_uavs == n
+        assert S.from_dict(_crossing_at(n).model_dump(mode="json")).world == w
+    plain = S.load(CROSSING, ["world.num_uavs=32"]).world  # no reference: used as written
+    assert plain.start.crossing_radius_m == S.load(CROSSING).world.start.crossing_radius_m
+    swept = S.load(CROSSING, ["world.start.crossing_reference_uavs=8",
+                              "sweep={world.num_uavs: [4, 16]}"])
+    radii = [c.world.start.crossing_radius_m for _, c in S.expand(swept)]
+    assert radii == pytest.approx([ref.start.crossing_radius_m * f for f in (0.5 ** 0.5, 2 ** 0.5)])
+
+
+def test_the_reference_leaves_the_training_hash_at_its_own_n():
+    from cosim.jobs.checkpoint import training_hash
+
+    assert training_hash(_crossing_at(8)) == training_hash(S.load(CROSSING))
+    assert training_hash(_crossing_at(16)) != training_hash(S.load(CROSSING))

@@ -57,6 +57,8 @@ def training_hash(scn: Scenario) -> str:
         data["training"].pop(key, None)
     if data["training"].get("init_from") is None:  # keys added later leave older hashes alone
         data["training"].pop("init_from", None)
+    # after loading, the crossing reference N is None or the N flown: it says nothing more
+    data["world"]["start"].pop("crossing_reference_uavs", None)
     for key in ("compute", "compute_helper_s", "compute_agent_s"):  # training has no radio
         data["control"].pop(key, None)  # and no compute time: the perfect, instant channel
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
