@@ -1,6 +1,6 @@
 # A benchmark where coordination needs the helper's messages (ours, beyond the paper).
-# Eight UAVs start on a circle and each flies to the antipodal point of its start, so every
-# route passes near the centre, at times that differ by the start jitter. A UAV observes only
+# Eight UAVs start on a circle and each flies to a point near the opposite side, so the routes
+# cross inside the circle, at places and times that differ from episode to episode. A UAV observes only
 # its own state (offset to its own destination, velocity, position): nothing it senses says
 # where the others are or when they reach the centre. That knowledge can only come in the
 # downlink. The BS sits 707 m from the centre, so that the conflict zone's downlink crosses
@@ -8,30 +8,41 @@
 #   [paper]  as in the paper's simulation   [ours]  our choice and why   [TR] 3GPP default
 # `cosim validate scenarios/crossing.yaml` checks it.
 name: crossing
-description: 8 UAVs cross through the centre of a 250 m circle; BS 707 m away; DL power sweep
+description: 8 UAVs at 20 m/s cross a 120 m circle on jittered chords; BS 707 m away; DL power sweep
 method: isha3            # [paper] the proposed method; the sweep below runs all five
 seed: 0
 
 world:
-  num_uavs: 8            # [ours] eight routes through one point: the centre is a real conflict
-                         # (straight, at full speed, 8 UAVs pass a 20 m contact zone within
-                         # +-1 s of each other)
+  num_uavs: 8            # [ours] eight routes crossing inside a 240 m circle: a real conflict
+                         # (straight flights have collision risk 0.092)
   area_m: [1000, 1000]   # [paper] 1000 m x 1000 m
   altitude_m: 50         # [paper] h = 50 m
   destination_m: [0, 0]  # unused: the crossing start gives each UAV its own destination
   start:
     mode: crossing
     crossing_center_m: [500, 500]  # [ours] the centre of the area: 707 m from the BS
-    crossing_radius_m: 250         # [ours] 500 m trips (10 s at full speed): short episodes
-                                   # keep training within ~45 min on 2 cores
-    crossing_radius_jitter_m: 50   # [ours] +-50 m: arrival times at the centre differ by up to
-                                   # +-1 s at 50 m/s, so the order in which UAVs reach the
-                                   # centre cannot be known from one's own state
+    crossing_radius_m: 120         # [ours] 240 m trips (12 s at full speed) on a circle small
+                                   # enough that 8 routes crowd its inside: straight flights
+                                   # have collision risk 0.092 (benchmarks/bench_message_ceiling.py)
+    crossing_radius_jitter_m: 24   # [ours] +-24 m (a fifth of the radius): arrival times at the
+                                   # crossings differ by up to +-1.2 s, so the order in which
+                                   # UAVs meet cannot be known from one's own state
+    crossing_destination_jitter: 0.5  # [ours] destinations +-45 deg around the antipodal point:
+                                   # routes are chords that cross off-centre, so no fixed
+                                   # "bend around the centre" convention avoids them all
     crossing_angle_jitter: 0.8     # [ours] each UAV anywhere in the central 80 % of its 45 deg
                                    # slot (slots taken in a random order): the directions the
                                    # others come from are not known either
     min_separation_m: 20           # [ours] no UAV starts inside another's collision radius
-  max_speed_mps: 50      # [ours] as the paper scenario (racing-class multirotor)
+    crossing_reference_uavs: 8     # [ours] the radius, its jitter and the horizon are for N = 8;
+                                   # at another world.num_uavs they grow with sqrt(N / 8): the
+                                   # same density of routes inside the circle (a shared policy
+                                   # flies any N; see cosim/scenario_scale.py)
+  max_speed_mps: 20      # [ours] slow enough to react: a UAV told of a neighbour 40 m away
+                         # has 1 s to turn. A controller that knows every position (what a
+                         # perfect message could carry) cuts the risk from 0.092 to 0.001 at
+                         # 20 m/s, but only from 0.078 to 0.044 at 50 m/s: at the paper's
+                         # speed there is little for a message to win
   max_accel_mps2: 25     # [ours] as the paper scenario: 2.5 g, full speed in 2 s
   wind:
     model: gaussian      # [paper] random wind perturbation
@@ -39,8 +50,8 @@ world:
     tau_s: 5.0
   arrival_radius_m: 20   # [ours] as the paper scenario
   collision_radius_m: 10 # [ours] as the paper scenario
-  horizon_s: 25          # [ours] the longest straight trip (600 m) takes 12 s plus 2 s to reach
-                         # full speed: room for detours, and failing episodes end soon
+  horizon_s: 30          # [ours] the longest straight trip (288 m) takes 14.4 s plus 0.8 s to
+                         # reach full speed: room for detours, and failing episodes end soon
   substep_s: 0.1         # [ours] integration step; contacts are sampled on it
   observe_position: true # [ours] with own destinations, the offset to one's destination no
                          # longer says where a UAV is; the others' embeddings must carry it
@@ -51,21 +62,24 @@ world:
                            # ~-0.25 per round that a UAV can neither see nor change far from the
                            # others (noise in the return); the penalty below replaces it
     min_distance_m: 1.0    # [ours] guard of the ^-0.5 singularity
-    collision_penalty: 2.0   # [ours] per round and neighbour, ramped from 0 at 30 m to 2 at
-                             # contact. Measured with straight flights (every UAV flies at its
-                             # destination): the discounted value of the start is 54 without
-                             # contacts and 36 with them, so avoiding pays, and arriving through
-                             # the centre still pays more than hovering far from it (<= 20).
-                             # At 10 the straight flight was worth -55: SAC then learnt to keep
-                             # away from the centre and never arrive (first attempt, 8k updates)
-    safety_radius_m: 30.0    # [ours] 3 collision radii: the cost starts before the contact
+    collision_penalty: 1.0   # [ours] per round and neighbour, ramped from 0 at 40 m to 1 at
+                             # contact: flying straight through the others costs about 28 per
+                             # UAV, so avoiding pays, and arriving still pays more than hovering
+                             # (at 10 with a 30 m ramp, an earlier geometry's SAC learnt to keep
+                             # away and never arrive)
+    safety_radius_m: 40.0    # [ours] 4 collision radii, 2 s at full speed: the cost starts
+                             # while there is still time to turn
+    progress_weight: 8.0     # [ours] 8 per 20 m gained towards the destination: at 20 m/s on
+                             # 240 m trips the paper's r+ pays hovering at the start about as
+                             # well as arriving (27.7 against 27.4, discounted); with it, flying
+                             # on pays 2.5 times more than hovering
 
 radio:
   bandwidth_hz: 5.0e+6   # [paper] B = 5 MHz per UAV-helper pair
   noise_dbm_per_hz: -100 # [paper] P_N = -100 dBm/Hz (74 dB above thermal noise)
   carrier_ghz: 2.0       # [paper] 2 GHz
   bs_position_m: [1000, 1000]  # [paper] the BS at the corner: the centre is 707 m away, the
-                               # circle 457-957 m. At 707 m (LoS) a DL fits the 0.5 s cap from
+                               # circle 563-851 m. At 707 m (LoS) a DL fits the 0.5 s cap from
                                # about 27.6 dBm (ISHA_1), 32.4 dBm (MHA_3, ISHA_3), 37.2 dBm
                                # (Vanilla), so the sweep below crosses each method's threshold
   bs_height_m: 10        # [TR] UMi BS antenna height

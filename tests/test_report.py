@@ -89,7 +89,8 @@ def test_proportion_bands_never_leave_unit_interval():
 
 # ---------------------------------------------------------------------------- trajectories
 def test_crossing_start_is_not_forced_into_a_cluster():
-    scn = S.load(ROOT / "scenarios" / "crossing.yaml", ["world.horizon_s=3"])
+    scn = S.load(ROOT / "scenarios" / "crossing.yaml",
+                 ["world.horizon_s=3", "world.start.crossing_destination_jitter=0"])
     pol = Policy.fresh("isha3", 8, seed=0, obs_dim=scn.world.obs_dim,
                        share_parameters=True)
     r = trajectory_rollout(scn, pol, seed=0)
@@ -142,13 +143,16 @@ def test_value_of_communication_section_from_a_tiny_real_run(tmp_path, smoke_pol
 def test_value_section_says_which_methods_have_no_policy(tmp_path):
     paper = S.load(ROOT / "scenarios" / "paper.yaml", ["world.horizon_s=3"])
     crossing = S.load(ROOT / "scenarios" / "crossing.yaml", ["world.horizon_s=3"])
-    pols, notes = report_policies(crossing, ["isha3", "none"], {})
-    # crossing ships none (8 UAVs) but not isha3
-    assert list(pols) == ["none"] and len(notes) == 1 and notes[0].startswith("isha3: no shipped")
+    pols, notes = report_policies(crossing, ["isha2", "none"], {})
+    # crossing ships the five methods of its sweep, not isha2
+    assert list(pols) == ["none"] and len(notes) == 1 and notes[0].startswith("isha2: no shipped")
+    blind = crossing.model_copy(update={"world": crossing.world.model_copy(
+        update={"observe_position": False})})
+    pols, notes = report_policies(blind, ["none"], {})
+    assert not pols and "observes 6 values" in notes[0]  # a misfit is left out, with why
     small = crossing.model_copy(update={"world": crossing.world.model_copy(
         update={"num_uavs": 4})})
-    pols, notes = report_policies(small, ["none"], {})
-    assert not pols and "8 UAVs" in notes[0]  # a policy that does not fit is left out, with why
+    assert list(report_policies(small, ["none"], {})[0]) == ["none"]  # shared: flies any N
     pols, notes = report_policies(paper, ["isha1", "none"], {})
     assert list(pols) == ["isha1"]
     assert notes and notes[0].startswith("none: no shipped policy")
