@@ -1,13 +1,14 @@
 """Co-simulation runtime throughput: control rounds per wall second and real-time factor.
 
-    python benchmarks/bench_runtime.py [--sizes 4,64] [--rounds 300] [--rounds-large 40]
-                                       [--repeats 2] [--paper-links]
+    python benchmarks/bench_runtime.py [--sizes 4,16,64] [--rounds 300] [--rounds-large 40]
+                                       [--repeats 2] [--paper-links] [--policy shared|fresh]
 
 For each N and tracing on/off it runs the same episode (same seed, same physics) with
 
   direct     the nodes called directly by the orchestrator, no zenoh (the baseline)
   threads    in-process zenoh: every node in its own thread with its own client session
-  processes  zenoh with the nodes in separate OS processes (N = 64: 8 agents per process)
+  processes  zenoh with the nodes in separate OS processes (the default of
+             `--agents-per-process`, 8 agents per process)
 
 and reports rounds/s, the real-time factor (simulated s / wall s), the ratio to direct of the
 same N and tracing setting (all from one invocation, configurations interleaved, the best of
@@ -18,14 +19,20 @@ node) and per transfer (``wall_transport_s``: both crossings of a delivered UL/D
 Links: by default both powers are raised to 60 dBm, so that every round runs at
 control.min_interval_s = 0.1 s (one plant sub-step): the rounds/s figures measure the
 runtime, not the number of plant sub-steps. ``--paper-links`` keeps the paper scenario's
-powers (intervals up to 1 s). Policies are fresh (untrained) ISHA_3 networks: the cost of a
-round does not depend on the weights.
+powers (intervals up to 1 s).
+
+Policy: ``shared`` (default) flies the shipped crossing ISHA_3 policy (one set of networks for
+every UAV, trained at N = 8, rebuilt for each N) on the crossing scenario at that N (its circle
+grows with sqrt(N / 8)); ``fresh`` flies untrained per-agent ISHA_3 networks on the paper
+scenario (the benchmark's earlier setting). Peak memory: the largest resident set of this
+process and of any node process it started, up to the end of that N's runs.
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import resource
 import platform
 import statistics
 import time
@@ -34,14 +41,15 @@ import torch
 
 from cosim import scenario as S
 from cosim.dotted import apply_overrides
-from cosim.policy import Policy
+from cosim.net.processes import DEFAULT_AGENTS_PER_PROCESS
+from cosim.policy import Policy, load_shipped
 from cosim.runtime import Runtime, RuntimeOptions
 
 MODES = ("direct", "threads", "processes")
 
 
-def _scenario(n: int, paper_links: bool):
-    base = S.load(S.builtin_path("paper")).model_dump(mode="json", exclude={"sweep"})
+def _scenario(n: int, paper_links: bool, scenario: str = "paper"):
+    base = S.load(S.builtin_path(scenario)).model_dump(mode="json", exclude={"sweep"})
     over = {"world.num_uavs": n, "method": "isha3"}
     if not paper_links:
         over.update({"radio.uplink.power_dbm": 60, "radio.downlink.power_dbm": 60})
@@ -52,7 +60,7 @@ def _options(mode: str, n: int) -> RuntimeOptions:
     if mode == "direct":
         return RuntimeOptions(transport="direct")
     return RuntimeOptions(processes=mode == "processes",
-                          agents_per_process=8 if n > 16 else 1)
+                          agents_per_process=DEFAULT_AGENTS_PER_PROCESS)
 
 
 def _pct(xs, p):
@@ -60,11 +68,21 @@ def _pct(xs, p):
     return xs[min(len(xs) - 1, max(0, round(p / 100 * (len(xs) - 1))))] if xs else float("nan")
 
 
-def run(sizes, rounds_small, rounds_large, repeats, paper_links, trace_dir):
+def _peak_mib() -> tuple[float, float]:
+    """Peak resident set (MiB) of this process and of the largest child process so far."""
+    mine = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return mine, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+
+
+def run(sizes, rounds_small, rounds_large, repeats, paper_links, trace_dir, shared=True):
     rows, transit = [], {}
     for n in sizes:
-        scn = _scenario(n, paper_links)
-        policy = Policy.fresh("isha3", n, seed=0)
+        if shared:
+            scn = _scenario(n, paper_links, "crossing")
+            policy = load_shipped("isha3", "crossing").for_uavs(n)
+        else:
+            scn = _scenario(n, paper_links)
+            policy = Policy.fresh("isha3", n, seed=0)
         rounds = rounds_small if n <= 16 else rounds_large
         runtimes, startup = {}, {}
         try:
@@ -93,6 +111,7 @@ def run(sizes, rounds_small, rounds_large, repeats, paper_links, trace_dir):
         finally:
             for rt in runtimes.values():
                 rt.close()
+        peak_self, peak_child = _peak_mib()
         for trace in (True, False):
             base = best[("direct", trace)]
             for mode in MODES:
@@ -105,17 +124,19 @@ def run(sizes, rounds_small, rounds_large, repeats, paper_links, trace_dir):
                     "interval_s": res.mean_interval_s, "startup_s": startup[mode],
                     "stages_ms": {k: 1e3 * v / res.rounds for k, v in res.stage_wall_s.items()},
                     "lost": sum(res.lost.values()), "drops": sum(res.drops.values()),
+                    "peak_mib": peak_self, "peak_child_mib": peak_child,
                 })
     return rows, transit
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", default="4,64")
+    ap.add_argument("--sizes", default="4,16,64")
     ap.add_argument("--rounds", type=int, default=300, help="rounds per run, N <= 16")
     ap.add_argument("--rounds-large", type=int, default=40, help="rounds per run, N > 16")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--paper-links", action="store_true")
+    ap.add_argument("--policy", choices=("shared", "fresh"), default="shared")
     ap.add_argument("--trace-dir", default=None, help="where the traces go (default: a tmp dir)")
     args = ap.parse_args()
     import tempfile
@@ -124,17 +145,19 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         rows, transit = run([int(s) for s in args.sizes.split(",")], args.rounds,
                             args.rounds_large, args.repeats, args.paper_links,
-                            args.trace_dir or tmp)
+                            args.trace_dir or tmp, shared=args.policy == "shared")
     print(f"# bench_runtime  ({platform.processor() or platform.machine()}, "
           f"{torch.get_num_threads()} torch thread, python {platform.python_version()}; "
-          f"links: {'paper' if args.paper_links else 'fast (60 dBm)'})\n")
+          f"links: {'paper' if args.paper_links else 'fast (60 dBm)'}; policy: "
+          f"{'shipped crossing isha3, shared' if args.policy == 'shared' else 'fresh isha3'})\n")
     print("| N | transport | trace | rounds/s | real-time factor | vs direct | mean interval [s] "
-          "| startup [s] | lost/drops |")
-    print("|---|---|---|---:|---:|---:|---:|---:|---:|")
+          "| startup [s] | lost/drops | peak RSS, this / largest node process [MiB] |")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['N']} | {r['mode']} | {'on' if r['trace'] else 'off'} | "
               f"{r['rounds_per_s']:.0f} | {r['rtf']:.1f} | {r['vs_direct']:.2f} | "
-              f"{r['interval_s']:.3f} | {r['startup_s']:.1f} | {r['lost']}/{r['drops']} |")
+              f"{r['interval_s']:.3f} | {r['startup_s']:.1f} | {r['lost']}/{r['drops']} | "
+              f"{r['peak_mib']:.0f} / {r['peak_child_mib']:.0f} |")
     stages = list(rows[0]["stages_ms"])
     print("\nWall time per round stage [ms]\n")
     print("| N | transport | trace | " + " | ".join(stages) + " |")
