@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import argparse
 import gc
-import resource
 import platform
+import resource
 import statistics
 import time
 

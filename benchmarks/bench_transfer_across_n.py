@@ -21,8 +21,8 @@ import json
 import time
 
 import torch
-
 from bench_message_ceiling import fly as fly_controller
+
 from cosim import scenario as scn_mod
 from cosim.errors import UserError
 from cosim.jobs.evaluate import paired_differences, rollout, summary_with_intervals
@@ -57,8 +57,13 @@ def main() -> None:
         scn = scn_mod.load(path, [f"world.num_uavs={n}"])
         w = scn.world
         geo = f"{w.start.crossing_radius_m:.0f} | {w.horizon_s:.1f}"
-        for name, knowing in (("straight flights", False), ("full knowledge", True)):
-            r = fly_controller(scn, knowing, args.episodes, 40.0, 1.5, 5)
+        try:
+            refs = {name: fly_controller(scn, knowing, args.episodes, 40.0, 1.5, 5)
+                    for name, knowing in (("straight flights", False), ("full knowledge", True))}
+        except UserError as err:  # the starts cannot be placed at this N
+            print(f"| {n} | {geo} | (every method) | cannot start: {err} | | | | | |")
+            continue
+        for name, r in refs.items():
             print(f"| {n} | {geo} | {name} | — | {r['arrived_fraction']:.3f} "
                   f"| {r['collision_risk']:.4f} | {r['travel_time_mean_s']:.2f} | — | — |")
             out["rows"].append({"n": n, "method": name, **r})

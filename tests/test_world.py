@@ -14,6 +14,7 @@ import torch
 
 from agents.spaces import ACT_DIM, OBS_DIM
 from cosim import scenario as S
+from cosim.errors import UserError
 from cosim.plant.metrics import summarize
 from cosim.plant.starts import START_MODES
 from cosim.plant.wind import (
@@ -390,7 +391,7 @@ def test_clustered_and_uniform_starts_respect_constraints():
     assert float(torch.linalg.vector_norm(w.position, dim=-1).min()) > 20.0  # not at the goal
 
     impossible = changed(params, num_uavs=64)  # 64 UAVs 20 m apart in a 60 m disc
-    with pytest.raises(RuntimeError, match="could not place"):
+    with pytest.raises(UserError, match="world.start.min_separation_m: could not place"):
         World(impossible).reset(gen(7))
 
 

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
+from cosim.errors import UserError
 from cosim.plant.rng import GeneratorLike, standard_uniform
 
 if TYPE_CHECKING:
@@ -84,10 +85,12 @@ def _sample_crossing(
         new_pos, new_dest = _draw_crossing(sp, n, k, gen, fk)
         pos = torch.where(bad[:, None, None], new_pos, pos)
         dest = torch.where(bad[:, None, None], new_dest, dest)
-    raise RuntimeError(
-        f"could not place {n} UAVs on the crossing circle (min separation "
-        f"{sp.min_separation_m} m) after {MAX_START_RETRIES} retries; enlarge "
-        "crossing_radius_m or reduce num_uavs/min_separation_m/crossing_angle_jitter"
+    raise UserError(
+        "world.start.min_separation_m",
+        f"could not place {n} UAVs on the crossing circle with starts and destinations this far "
+        f"apart after {MAX_START_RETRIES} retries; enlarge crossing_radius_m or reduce "
+        "num_uavs/min_separation_m/crossing_angle_jitter/crossing_destination_jitter",
+        sp.min_separation_m,
     )
 
 
@@ -126,10 +129,12 @@ def _sample_scattered(
         if not bool(bad.any()):
             return pos, goal.expand(k, n, 2).clone()
         pos = torch.where(bad[..., None], _draw_scattered(cfg, k, gen, area, fk), pos)
-    raise RuntimeError(
-        f"could not place {n} UAVs ({sp.mode} start, min separation {sp.min_separation_m} m) "
-        f"after {MAX_START_RETRIES} retries; enlarge the region/cluster_radius_m or reduce "
-        "num_uavs/min_separation_m"
+    raise UserError(
+        "world.start.min_separation_m",
+        f"could not place {n} UAVs ({sp.mode} start) this far apart after "
+        f"{MAX_START_RETRIES} retries; enlarge the region/cluster_radius_m or reduce "
+        "num_uavs/min_separation_m",
+        sp.min_separation_m,
     )
 
 
