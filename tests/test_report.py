@@ -162,3 +162,16 @@ def test_value_section_says_which_methods_have_no_policy(tmp_path):
         lo, hi = s[f"{key}_ci95"]
         assert 0.0 <= lo <= hi <= 1.0
     assert value["vs_none"] == {}
+
+
+def test_a_sweep_over_n_gets_its_versus_figure(tmp_path):
+    """episodes.csv carries num_uavs, so a sweep over world.num_uavs is an axis of Fig. 6."""
+    from cosim.jobs.figures import SWEEP_AXES, fig_versus
+
+    assert SWEEP_AXES["num_uavs"][1] == "world.num_uavs"
+    rows = [{"method": m, "num_uavs": n, "scenario_seed": s, "seed": s, "ablation": "perfect",
+             "travel_time_mean_s": 10.0 + n / 4, "collision_risk": 0.01 * n / 8,
+             "arrived_fraction": 1.0, "energy_ul_j": 10.0 * n, "energy_dl_j": 5.0 * n}
+            for m in ("isha1", "none") for n in (4, 8, 16) for s in (0, 1)]
+    png = fig_versus(pd.DataFrame(rows), "num_uavs", tmp_path / "fig6_vs_num_uavs.png")
+    assert png.exists() and png.stat().st_size > 10_000

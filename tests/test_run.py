@@ -42,6 +42,7 @@ def test_cosim_run_writes_every_output(tmp_path, policy_file):
         assert (out / name).is_file(), name
     ep = pd.read_csv(out / "episodes.csv")
     assert len(ep) == 1 and ep.loc[0, "method"] == "isha1" and ep.loc[0, "rounds"] > 10
+    assert ep.loc[0, "num_uavs"] == 3  # so that a sweep over world.num_uavs can be plotted
     assert ep.loc[0, "transport"] == "zenoh-threads"
     msgs = pd.read_parquet(out / "messages.parquet")
     assert len(msgs) == ep.loc[0, "rounds"] * 3 * 2

@@ -40,6 +40,7 @@ PROPORTIONS = ("collision_risk", "arrived_fraction", "stale_ul_fraction", "stale
 SWEEP_AXES = {  # episode column -> (axis label, scenario key)
     "dl_power_dbm": ("base-station (DL) transmit power (dBm)", "radio.downlink.power_dbm"),
     "bandwidth_hz": ("bandwidth (MHz)", "radio.bandwidth_hz"),
+    "num_uavs": ("number of UAVs N", "world.num_uavs"),
 }
 
 

@@ -64,7 +64,7 @@ EPISODE_COLUMNS = (
 def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
     s = res.summary
     return {
-        "episode": res.index, "method": scn.method,
+        "episode": res.index, "method": scn.method, "num_uavs": scn.world.num_uavs,
         "ul_power_dbm": scn.radio.uplink.power_dbm, "dl_power_dbm": scn.radio.downlink.power_dbm,
         "bandwidth_hz": scn.radio.bandwidth_hz, "scenario_seed": scn.seed, "seed": res.seed,
         "travel_time_mean_s": s["travel_time_mean_s"], "travel_time_max_s": s["travel_time_max_s"],
