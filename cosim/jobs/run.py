@@ -53,10 +53,10 @@ __all__ = ["RuntimeOptions", "ObserversMissing", "run_scenario", "episode_row", 
 
 EPISODE_COLUMNS = (
     "episode", "method", "num_uavs", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz",
-    "scenario_seed", "seed", "travel_time_mean_s", "travel_time_max_s", "arrived_fraction", "collision_risk",
-    "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction", "stale_dl_fraction",
-    "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype", "ablation", "transport",
-    "lost_ul", "lost_dl", "lost_act", "drops", "node_drops",
+    "scenario_seed", "seed", "travel_time_mean_s", "travel_time_max_s", "arrived_fraction",
+    "collision_risk", "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction",
+    "stale_dl_fraction", "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype",
+    "ablation", "transport", "lost_ul", "lost_dl", "lost_act", "drops", "node_drops",
 )
 # "seed" is the episode's own seed (derived from scenario_seed and the episode index).
 
