@@ -2,9 +2,10 @@
 
 A crossing scenario is written for one N. To fly the same benchmark with more or fewer UAVs
 (a shared-parameter policy flies any N), its start circle grows with sqrt(N / reference): the
-area of the circle per UAV, hence the density of routes where they meet, stays the same, and so
-does each UAV's arc of the circle (its start slot) up to sqrt(N / reference). The radius jitter
-grows with the radius, and the horizon with the trips (their lengths grow with the radius).
+area of the circle per UAV, hence the density of routes where they meet, stays the same, while
+each UAV's arc of the circle (its start slot) shrinks with sqrt(reference / N). The radius
+jitter grows with the radius, and the horizon with the trips (their lengths grow with the
+radius). Only the crossing start is scaled.
 
 The scaling is applied to the raw world section before validation, so `--set world.num_uavs=32`
 and a sweep over `world.num_uavs` both get it, and the key is then set to N: the validated
@@ -33,12 +34,14 @@ def scale_crossing_to_n(world, world_fields: dict, start_fields: dict):
     defaults.update({k: world_fields[k].default for k in ("num_uavs", "horizon_s")})
     start = world["start"]
     ref, n = start.get("crossing_reference_uavs"), world.get("num_uavs", defaults["num_uavs"])
-    if ref is None or not (_number(ref) and _number(n)) or n == ref:
+    if start.get("mode") != "crossing" or ref is None or not (_number(ref) and _number(n)) \
+            or n == ref:
         return world
     factor = math.sqrt(n / ref)
     scaled = {k: start.get(k, defaults[k]) for k in SCALED_START_KEYS}
     horizon = world.get("horizon_s", defaults["horizon_s"])
-    if not all(_number(v) or v == 0 for v in (*scaled.values(), horizon)):
+    if not all(_number(v) or (v == 0 and not isinstance(v, bool))
+               for v in (*scaled.values(), horizon)):
         return world
     start = {**start, **{k: v * factor for k, v in scaled.items()},
              "crossing_reference_uavs": n}

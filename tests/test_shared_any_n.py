@@ -116,6 +116,8 @@ def test_the_crossing_circle_grows_with_the_root_of_n():
         assert w.horizon_s == pytest.approx(ref.horizon_s * f)
         assert w.start.crossing_reference_uavs == n
         assert S.from_dict(_crossing_at(n).model_dump(mode="json")).world == w
+    uniform = S.load(CROSSING, ["world.start.mode=uniform", "world.num_uavs=16"]).world
+    assert uniform.horizon_s == ref.horizon_s  # only the crossing start is scaled
     plain = S.load(CROSSING, ["world.start.crossing_reference_uavs=null",
                             "world.num_uavs=32"]).world  # no reference: used as written
     assert plain.start.crossing_radius_m == S.load(CROSSING).world.start.crossing_radius_m
