@@ -23,7 +23,8 @@ powers (intervals up to 1 s).
 
 Policy: ``shared`` (default) flies the shipped crossing ISHA_3 policy (one set of networks for
 every UAV, trained at N = 8, rebuilt for each N) on the crossing scenario at that N (its circle
-grows with sqrt(N / 8)); ``fresh`` flies untrained per-agent ISHA_3 networks on the paper
+grows with sqrt(N / 8); destinations antipodal, since 64 jittered ones cannot all be placed
+20 m apart); ``fresh`` flies untrained per-agent ISHA_3 networks on the paper
 scenario (the benchmark's earlier setting). Peak memory: the largest resident set of this
 process and of any node process it started, up to the end of that N's runs.
 """
@@ -51,6 +52,8 @@ MODES = ("direct", "threads", "processes")
 def _scenario(n: int, paper_links: bool, scenario: str = "paper"):
     base = S.load(S.builtin_path(scenario)).model_dump(mode="json", exclude={"sweep"})
     over = {"world.num_uavs": n, "method": "isha3"}
+    if scenario == "crossing":  # antipodal destinations: jittered ones cannot all be 20 m
+        over["world.start.crossing_destination_jitter"] = 0.0  # apart at N = 64
     if not paper_links:
         over.update({"radio.uplink.power_dbm": 60, "radio.downlink.power_dbm": 60})
     return S.from_dict(apply_overrides(base, over))
