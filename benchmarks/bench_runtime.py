@@ -59,7 +59,7 @@ def _scenario(n: int, paper_links: bool, scenario: str = "paper"):
     return S.from_dict(apply_overrides(base, over))
 
 
-def _options(mode: str, n: int) -> RuntimeOptions:
+def _options(mode: str) -> RuntimeOptions:
     if mode == "direct":
         return RuntimeOptions(transport="direct")
     return RuntimeOptions(processes=mode == "processes",
@@ -91,7 +91,7 @@ def run(sizes, rounds_small, rounds_large, repeats, paper_links, trace_dir, shar
         try:
             for mode in MODES:
                 t0 = time.perf_counter()
-                rt = Runtime(scn, policy, options=_options(mode, n))
+                rt = Runtime(scn, policy, options=_options(mode))
                 rt.start()
                 startup[mode] = time.perf_counter() - t0
                 runtimes[mode] = rt

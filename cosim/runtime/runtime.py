@@ -115,10 +115,8 @@ class Runtime:
         self.dtype = scenario.message.dtype
         self.ablation = scenario.message.ablation
         self.params = scenario.world
-        why = policy.mismatch(self.n, self.params.obs_dim)
-        if why:
-            raise ValueError(why)
-        self.policy = policy = policy.for_uavs(self.n)  # a shared policy flies any N
+        # a shared policy flies any N; a misfit is a UserError, which is a ValueError
+        self.policy = policy = policy.for_uavs(self.n, self.params.obs_dim)
         if scenario.control.compute == "measured" and self.options.processes:
             raise ValueError("control.compute: measured reads each node's compute time in this "
                              "process: run the nodes in threads or with the direct transport "
