@@ -290,17 +290,20 @@ class SACAgents(nn.Module):
     # ---- warm start ----------------------------------------------------------------------
 
     @torch.no_grad()
-    def warm_start_from(self, other: SACAgents) -> None:
+    def warm_start_from(self, other: SACAgents, message_rows: int = 0) -> None:
         """Copy ``other``'s weights (every kind and the target V) into these networks, which
         may read a message of another size (e.g. from ``none``, which reads none). The rows of
-        each head's first layer that read the message start at zero, so right after the copy
-        these networks compute exactly what ``other`` computes, whatever the message says;
-        training then learns how much to read it."""
+        each head's first layer that read the message start at zero, except the first
+        ``message_rows``, copied from ``other``: where ``other``'s message is a prefix of this
+        message (ISHA_1's is the first iteration of ISHA_3's) those rows keep reading it. So
+        right after the copy these networks compute exactly what ``other`` computes; training
+        then learns how much to read the rest."""
         for key in ("n_agents", "obs_dim", "act_dim", "embed_dim", "hidden", "shared"):
             mine, theirs = getattr(self, key), getattr(other, key)
             if mine != theirs:
                 raise ValueError(f"cannot warm-start from networks with {key} = {theirs} "
                                  f"(these have {mine})")
+        keep = self.embed_dim + message_rows
         for kind in (*KINDS, "v_target"):
             src, dst = other.network(kind), self.network(kind)
             for a, b in zip(dst.encoder.parameters(), src.encoder.parameters(), strict=True):
@@ -309,7 +312,7 @@ class SACAgents(nn.Module):
                                            strict=True)):
                 if i == 0:  # first weight (sets, embed + msg, hidden): x rows, then m rows
                     a.zero_()
-                    a[:, : self.embed_dim].copy_(b[:, : self.embed_dim])
+                    a[:, :keep].copy_(b[:, :keep])
                 else:
                     a.copy_(b)
 

@@ -255,9 +255,9 @@ class TrainingConfig(Section):
     )
     init_from: str | None = Field(
         None, description="warm start: a training folder (or its checkpoint.pt) whose networks "
-        "and entropy weight start this training, e.g. none's for a communicating method; the "
-        "heads' message inputs start at zero (fresh optimizer and replay buffer)"
-    )
+        "and entropy weight start this one (new optimizer and buffer). Message inputs start at "
+        "zero unless the source's message is a prefix of this one (same method; ISHA_j into "
+        "ISHA_k, j <= k): then its modules and inputs carry over")
     threads: Annotated[int, Field(ge=0, le=1024), NO_BOOL] = Field(
         0, description="torch threads for training (0: every core this process may use)"
     )

@@ -338,3 +338,29 @@ class HelperBank(nn.Module):
 
     def param_count(self) -> int:
         return sum(p.numel() for p in self.parameters())
+
+    @torch.no_grad()
+    def warm_start_from(self, other: HelperBank) -> int:
+        """Copy ``other``'s message modules where its message is a prefix of this bank's, and
+        return how many leading message values are the same function of the embeddings
+        (the heads' rows to keep, :meth:`agents.networks.SACAgents.warm_start_from`).
+
+        Same method and options: everything, ``message_dim``. ISHA_j into ISHA_k (j <= k, same
+        sub_dim, beta, activation): the first j iterations of ISHA_k select the same agents as
+        ISHA_j's, so the shared Q/K/V maps and the first j output maps carry over,
+        ``j * sub_dim``. Anything else (``none``, another kind): nothing, 0."""
+        mine, theirs = self.fns[KINDS[0]], other.fns[KINDS[0]]
+        if self.embed_dim != other.embed_dim or other.message_dim == 0:
+            return 0
+        if type(mine) is type(theirs) and mine.extra_repr() == theirs.extra_repr():
+            self.load_state_dict(other.state_dict())
+            return self.message_dim
+        if not (isinstance(mine, ISHA) and isinstance(theirs, ISHA)
+                and theirs.n_iter <= mine.n_iter and theirs.sub_dim == mine.sub_dim
+                and theirs.beta == mine.beta and theirs.activation == mine.activation):
+            return 0
+        for kind in KINDS:
+            dst, src = self.fns[kind], other.fns[kind]
+            dst.w_qkv.copy_(src.w_qkv)
+            dst.w_out[: src.n_iter].copy_(src.w_out)
+        return theirs.message_dim

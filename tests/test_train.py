@@ -285,6 +285,41 @@ def test_warm_start_copies_none_and_reads_no_message_until_trained(tmp_path):
               episodes=2, threads=1, progress=False)
 
 
+def test_warm_start_isha1_into_isha2_keeps_reading_the_first_iteration(tmp_path):
+    """ISHA_1's message is the first iteration of ISHA_2's: warm-started from an isha1
+    training, isha2 acts exactly as isha1 with its real messages (so it reads them from the
+    start), and its actions move with the first iteration's part, not with the second."""
+    from cosim.jobs import checkpoint
+
+    src = tmp_path / "isha1"
+    train(_scn(), "isha1", src, episodes=4, seed=0, threads=1, progress=False)
+    ref = Policy.from_state(torch.load(src / CHECKPOINT, weights_only=True)["policy"])
+    scn = _scn(f"training.init_from={src}")
+    (tmp_path / "isha2").mkdir()  # the smoke scenario flies 3 UAVs: K <= 2
+    tr = Trainer(scn, "isha2", tmp_path / "isha2", seed=0, threads=1)
+    checkpoint.warm_start(tr, scn.training.init_from)
+    assert tr.policy.meta["init_from"]["message_values_kept"] == ref.helper.message_dim
+    pol = tr.policy
+    obs = torch.randn(5, ref.agents.n_agents, ref.agents.obs_dim)
+
+    def actions(p, m=None):
+        x = p.agents.actor_embed(obs)
+        if m is None:
+            m, _ = p.helper("policy", x)
+        return p.agents.act(x, m, deterministic=True)[0], m
+
+    a_ref, _ = actions(ref)
+    a, m = actions(pol)
+    assert torch.allclose(a, a_ref, atol=1e-6)
+    k = ref.helper.message_dim
+    rest = m.clone()
+    rest[..., k:] = torch.randn_like(rest[..., k:])
+    assert torch.allclose(actions(pol, rest)[0], a_ref, atol=1e-6)  # rows past k start at 0
+    first = m.clone()
+    first[..., :k] = 0
+    assert not torch.allclose(actions(pol, first)[0], a_ref, atol=1e-3)  # k rows are read
+
+
 def test_training_hash_of_the_shipped_scenarios_is_pinned():
     """A training key added with a default must not change the hash of configurations that
     do not use it: every checkpoint made before would refuse to resume."""

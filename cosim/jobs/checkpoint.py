@@ -225,7 +225,8 @@ def warm_start(tr, folder_or_file: str) -> None:
         raise UserError("training.init_from", f"not a {CHECKPOINT_FORMAT} file", str(src))
     other = Policy.from_state(state["policy"], f"training.init_from {src}")
     try:
-        tr.policy.agents.warm_start_from(other.agents)
+        rows = tr.policy.helper.warm_start_from(other.helper)
+        tr.policy.agents.warm_start_from(other.agents, message_rows=rows)
     except ValueError as exc:
         raise UserError("training.init_from", str(exc), str(src)) from None
     with torch.no_grad():
@@ -234,6 +235,7 @@ def warm_start(tr, folder_or_file: str) -> None:
     tr.policy.meta["init_from"] = {
         "file": str(src), "sha256": digest, "method": state["method"],
         "episode": int(state["episode"]), "updates": int(state["learner"]["updates"]),
+        "message_values_kept": rows,
     }
 
 
