@@ -119,6 +119,25 @@ def test_poses_draw_one_destination_per_uav(tmp_path):
     assert ents["destination/0"]["spheres"][0]["pose"]["position"]["x"] == 100.0
 
 
+def test_poses_follow_moved_markers_and_leave_out_unknown_positions(tmp_path):
+    # the scene's static markers are encoded once and re-encoded only when they move
+    pos = np.array([[0.0, 0.0, 50.0], [np.nan, 5.0, 50.0]])
+    with TraceWriter(tmp_path / "m.mcap") as tw:
+        for t, dest, bs in ((0.0, [100.0, 0.0], [0.0, 0.0, 10.0]),
+                            (1.0, [100.0, 0.0], [0.0, 0.0, 10.0]),
+                            (2.0, [7.0, 8.0], [1.0, 2.0, 30.0])):
+            tw.poses(t, pos, np.zeros((2, 2)), np.array([False, False]), bs, dest)
+    scenes = read_trace(tmp_path / "m.mcap", ["/uav/poses"])["/uav/poses"]
+    for (t_ns, scene), (x, y, z) in zip(scenes, ((100.0, 0.0, 10.0), (100.0, 0.0, 10.0),
+                                                  (7.0, 8.0, 30.0)), strict=True):
+        ents = {e["id"]: e for e in scene["entities"]}
+        assert set(ents) == {"uav/0", "destination", "base_station"}  # uav/1: NaN position
+        assert all(e["timestamp"]["sec"] == t_ns // 10**9 for e in ents.values())
+        d = ents["destination"]["spheres"][0]["pose"]["position"]
+        assert (d["x"], d["y"]) == (x, y)
+        assert ents["base_station"]["cylinders"][0]["size"]["z"] == z
+
+
 def test_read_trace_topic_filter_and_frame(tmp_path):
     path = tmp_path / "t.mcap"
     with TraceWriter(path) as tw:

@@ -7,15 +7,12 @@ frame ``world`` (:data:`~cosim.trace.schemas.FRAME_ID`). Enums are written as in
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 from cosim.trace.schemas import FRAME_ID
 
-__all__ = ["SceneStyle", "as_rows", "point", "scene_update"]
-
-
-def stamp(ns: int) -> dict:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+__all__ = ["JsonTemplate", "ScenePainter", "SceneStyle", "as_rows", "point"]
 
 
 def as_rows(a: Any, width: tuple[int, ...], what: str):
@@ -69,8 +66,8 @@ _C_BS = _color(0.75, 0.75, 0.75)
 _C_TEXT = _color(1.0, 1.0, 1.0)
 
 
-def _entity(ns: int, ent_id: str, *, metadata: dict | None = None, **prims: list) -> dict:
-    ent = {"timestamp": stamp(ns), "frame_id": FRAME_ID, "id": ent_id,
+def _entity(ts: dict, ent_id, *, metadata: dict | None = None, **prims: list) -> dict:
+    ent = {"timestamp": ts, "frame_id": FRAME_ID, "id": ent_id,
            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
            "metadata": [{"key": k, "value": v} for k, v in (metadata or {}).items()]}
     for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
@@ -96,44 +93,30 @@ class SceneStyle:
         self.arrival_radius_m = None if arrival_radius_m is None else float(arrival_radius_m)
 
 
-def _uav_entity(ns: int, i: int, p, v, arrived: bool, style: SceneStyle) -> dict:
-    import numpy as np
-
-    size = style.marker_size_m
-    pose = {"position": _vec(*map(float, p)), "orientation": _IDENTITY_Q}
-    sphere = {"pose": pose, "size": _vec(size, size, size),
-              "color": _C_ARRIVED if arrived else _C_FLYING}
-    arrows = []
-    speed = float(np.linalg.norm(v)) if np.isfinite(v).all() else 0.0
-    if speed > 1e-9:
-        length = speed * style.arrow_seconds
-        arrows.append({"pose": {"position": pose["position"],
-                                "orientation": _quat_x_to(v / speed)},
-                       "shaft_length": 0.75 * length, "shaft_diameter": 0.15 * size,
-                       "head_length": 0.25 * length, "head_diameter": 0.35 * size,
-                       "color": _C_ARROW})
-    label = _label(_vec(float(p[0]), float(p[1]), float(p[2]) + size), f"UAV {i}")
-    return _entity(ns, f"uav/{i}", spheres=[sphere], arrows=arrows, texts=[label],
-                   metadata={"arrived": "true" if arrived else "false",
-                             "speed_mps": f"{speed:.3f}"})
+def _uav_entity(ts: dict, ent_id, pos: dict, speed_text, color, arrow: dict | None,
+                label_pos: dict, text, size: float, arrived_text) -> dict:
+    sphere = {"pose": {"position": pos, "orientation": _IDENTITY_Q},
+              "size": _vec(size, size, size), "color": color}
+    return _entity(ts, ent_id, spheres=[sphere], arrows=[] if arrow is None else [arrow],
+                   texts=[_label(label_pos, text)],
+                   metadata={"arrived": arrived_text, "speed_mps": speed_text})
 
 
-def _destination_entities(ns: int, dests: list, style: SceneStyle) -> list[dict]:
-    size = style.marker_size_m
-    d_size = 2.0 * style.arrival_radius_m if style.arrival_radius_m else 1.5 * size
-    out = []
-    for j, d in enumerate(dests):
-        ent_id = "destination" if len(dests) == 1 else f"destination/{j}"
-        out.append(_entity(ns, ent_id, spheres=[{
-            "pose": {"position": _vec(*map(float, d)), "orientation": _IDENTITY_Q},
-            "size": _vec(d_size, d_size, d_size), "color": _C_DEST}]))
-    return out
+def _arrow(pos: dict, orientation: dict, shaft_length, head_length, size: float) -> dict:
+    return {"pose": {"position": pos, "orientation": orientation},
+            "shaft_length": shaft_length, "shaft_diameter": 0.15 * size,
+            "head_length": head_length, "head_diameter": 0.35 * size, "color": _C_ARROW}
 
 
-def _base_station_entity(ns: int, bs, style: SceneStyle) -> dict:
-    size = style.marker_size_m
+def _destination_entity(ts: dict, ent_id: str, d, d_size: float) -> dict:
+    return _entity(ts, ent_id, spheres=[{
+        "pose": {"position": _vec(*map(float, d)), "orientation": _IDENTITY_Q},
+        "size": _vec(d_size, d_size, d_size), "color": _C_DEST}])
+
+
+def _base_station_entity(ts: dict, bs, size: float) -> dict:
     height = float(bs[2]) if bs[2] > 0 else 10.0
-    return _entity(ns, "base_station", cylinders=[{
+    return _entity(ts, "base_station", cylinders=[{
         "pose": {"position": _vec(float(bs[0]), float(bs[1]), height / 2.0),
                  "orientation": _IDENTITY_Q},
         "size": _vec(0.5 * size, 0.5 * size, height), "bottom_scale": 1.0,
@@ -141,17 +124,110 @@ def _base_station_entity(ns: int, bs, style: SceneStyle) -> dict:
         texts=[_label(_vec(float(bs[0]), float(bs[1]), height + size), "BS")])
 
 
-def scene_update(ns: int, pos, vel, arrived: list[bool], bs, dests: list,
-                 style: SceneStyle) -> dict:
-    """The SceneUpdate of one instant: positions ``pos`` (N, 3) and velocities ``vel``
-    (N, 2 or 3), already checked; a UAV with a non-finite position is left out."""
-    import numpy as np
+# -- JSON templates ------------------------------------------------------------------------
+# A SceneUpdate is rebuilt every round; building its dicts and encoding them cost more than the
+# rest of a traced round. The same builders above, given holes instead of numbers, are encoded
+# once; a round only formats its numbers into the holes (``repr`` of a float is what the JSON
+# encoder writes), so the bytes are those of encoding the dicts.
 
-    n = pos.shape[0]
-    v3 = np.zeros((n, 3))
-    v3[:, : vel.shape[1]] = vel
-    entities = [_uav_entity(ns, i, pos[i], v3[i], arrived[i], style)
-                for i in range(n) if np.isfinite(pos[i]).all()]
-    entities += _destination_entities(ns, dests, style)
-    entities.append(_base_station_entity(ns, bs, style))
-    return {"deletions": [], "entities": entities}
+_HOLE = re.compile(r'"\\u0000(\w+)\\u0000"')
+
+
+def _hole(name: str) -> str:
+    return f"\x00{name}\x00"
+
+
+class JsonTemplate:
+    """JSON text with named holes, filled with JSON fragments (``fill(name=text, ...)``)."""
+
+    def __init__(self, obj: Any, encode) -> None:
+        text = encode(obj)
+        parts = _HOLE.split(text.decode() if isinstance(text, bytes) else text)
+        self.literals, self.names = parts[0::2], parts[1::2]
+
+    def fill(self, values: dict[str, str]) -> str:
+        out = [self.literals[0]]
+        for name, lit in zip(self.names, self.literals[1:], strict=True):
+            out += (values[name], lit)
+        return "".join(out)
+
+
+def _holes(*names: str) -> dict:
+    return {n: _hole(n) for n in names}
+
+
+_TS = {"sec": _hole("sec"), "nsec": _hole("nsec")}
+_XYZ = ("x", "y", "z")
+
+
+class ScenePainter:
+    """Writes the SceneUpdate JSON of one instant from numbers (:meth:`paint`).
+
+    Built once per trace writer: ``style`` fixes the marker sizes; the base station and
+    destinations, which rarely change, are encoded once per value (:meth:`paint` re-encodes
+    them only when they differ from the last call's)."""
+
+    def __init__(self, style: SceneStyle, encode) -> None:
+        self.style, self._encode = style, encode
+        size = style.marker_size_m
+        pos = {k: _hole("p" + k) for k in _XYZ}
+        label = {"x": _hole("px"), "y": _hole("py"), "z": _hole("lz")}
+        h = _holes("id", "speed", "color", "text", "arrived", "qx", "qy", "qz", "qw",
+                   "shaft", "head")
+        quat = {"x": h["qx"], "y": h["qy"], "z": h["qz"], "w": h["qw"]}
+        arrow = _arrow(pos, quat, h["shaft"], h["head"], size)
+        self._uav = {with_arrow: JsonTemplate(_uav_entity(
+            _TS, h["id"], pos, h["speed"], h["color"], arrow if with_arrow else None, label,
+            h["text"], size, h["arrived"]), encode) for with_arrow in (False, True)}
+        self._colors = {a: JsonTemplate(c, encode).literals[0]
+                        for a, c in ((True, _C_ARRIVED), (False, _C_FLYING))}
+        self._statics_key: tuple | None = None
+        self._statics: JsonTemplate | None = None
+
+    def _static_template(self, bs, dests: list) -> JsonTemplate:
+        key = (tuple(bs.tolist()), tuple(tuple(d.tolist()) for d in dests))
+        if key != self._statics_key:
+            style = self.style
+            size = style.marker_size_m
+            d_size = 2.0 * style.arrival_radius_m if style.arrival_radius_m else 1.5 * size
+            ids = ["destination"] if len(dests) == 1 else \
+                [f"destination/{j}" for j in range(len(dests))]
+            ents = [_destination_entity(_TS, i, d, d_size) for i, d in zip(ids, dests)]
+            ents.append(_base_station_entity(_TS, bs, size))
+            self._statics_key, self._statics = key, JsonTemplate(ents, self._encode)
+        return self._statics
+
+    def paint(self, ns: int, pos, vel, arrived: list[bool], bs, dests: list) -> str:
+        """The SceneUpdate of one instant: positions ``pos`` (N, 3) and velocities ``vel``
+        (N, 2 or 3), already checked; a UAV with a non-finite position is left out."""
+        import numpy as np
+
+        n = pos.shape[0]
+        v3 = np.zeros((n, 3))
+        v3[:, : vel.shape[1]] = vel
+        stamp_ = {"sec": str(ns // 1_000_000_000), "nsec": str(ns % 1_000_000_000)}
+        size, secs = self.style.marker_size_m, self.style.arrow_seconds
+        finite_p = np.isfinite(pos).all(axis=1).tolist()
+        finite_v = np.isfinite(v3).all(axis=1)
+        speeds = np.where(finite_v, np.linalg.norm(np.where(finite_v[:, None], v3, 0.0),
+                                                   axis=1), 0.0).tolist()
+        parts = []
+        for i, (p, v, speed) in enumerate(zip(pos.tolist(), v3.tolist(), speeds)):
+            if not finite_p[i]:
+                continue
+            vals = {**stamp_, "id": f'"uav/{i}"', "px": repr(p[0]), "py": repr(p[1]),
+                    "pz": repr(p[2]), "lz": repr(p[2] + size), "text": f'"UAV {i}"',
+                    "color": self._colors[bool(arrived[i])],
+                    "arrived": '"true"' if arrived[i] else '"false"',
+                    "speed": f'"{speed:.3f}"'}
+            with_arrow = speed > 1e-9
+            if with_arrow:
+                q = _quat_x_to([c / speed for c in v])
+                length = speed * secs
+                vals.update(qx=repr(q["x"]), qy=repr(q["y"]), qz=repr(q["z"]),
+                            qw=repr(q["w"]), shaft=repr(0.75 * length),
+                            head=repr(0.25 * length))
+            parts.append(self._uav[with_arrow].fill(vals))
+        statics = self._static_template(bs, dests).fill(stamp_)[1:-1]  # without [ ]
+        parts.append(statics)
+        return '{"deletions":[],"entities":[' + ",".join(parts) + "]}"

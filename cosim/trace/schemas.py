@@ -247,8 +247,8 @@ ATTENTION_SCHEMA = _object_schema(
      "method": (None, _d(_STR, "message function, e.g. MHA_3 or ISHA_3"))},
     extra_props={"n_agents": _d(_INT, "N"), "n_heads": _d(_INT, "H (heads or iterations)")},
     pattern_props={_exact("scores"): _nested_number_array(
-        3, "scores[n][h][j]: weight agent n puts on agent j in head/iteration h; null "
-           "where not finite")},
+        3, "scores[n][h][j]: weight agent n puts on agent j in head/iteration h, rounded "
+           "to 6 decimals; null where not finite")},
     extra_required=("scores",))
 
 

@@ -15,12 +15,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import msgspec
 from mcap import writer as _mcap_writer
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from cosim.atomic import commit_temp, discard_temp, temp_path_for, to_jsonable
-from cosim.trace.scene import SceneStyle, as_rows, point, scene_update
+from cosim.trace.scene import ScenePainter, SceneStyle, as_rows, point
 from cosim.trace.schemas import (
     CHANNEL_SCHEMAS,
     DROP_CONVERTERS,
@@ -45,7 +46,19 @@ from cosim.trace.schemas import (
 __all__ = ["TraceWriter", "best_compression", "channel_definitions", "tapped"]
 
 _LINK_KEYSET = frozenset(LINK_FIELDS)
-_encode = json.JSONEncoder(separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode
+
+
+def _numpy_scalar(obj: Any) -> Any:
+    """msgspec encodes only the builtin types: a numpy scalar becomes its Python value."""
+    item = getattr(obj, "item", None)
+    if item is None:
+        raise TypeError(f"cannot write a {type(obj).__name__} to a trace: {obj!r}")
+    return item()
+
+
+# msgspec writes the same compact JSON as json.dumps (shortest round-trip floats), five times
+# faster; the converters of every channel have already replaced non-finite numbers by null.
+_encode = msgspec.json.Encoder(enc_hook=_numpy_scalar).encode
 
 
 def _ns(t_s: Any, what: str = "t_s") -> int:
@@ -177,6 +190,8 @@ class TraceWriter:
         self.marker_size_m = float(marker_size_m)
         self.arrow_seconds = float(arrow_seconds)
         self.arrival_radius_m = None if arrival_radius_m is None else float(arrival_radius_m)
+        self._painter = ScenePainter(SceneStyle(
+            self.marker_size_m, self.arrow_seconds, self.arrival_radius_m), _encode)
         self._lock = threading.Lock()
         self._closed = False
         self._counts: dict[str, int] = {t: 0 for t in TOPICS}
@@ -228,8 +243,9 @@ class TraceWriter:
             self._metadata[str(k)] = _metadata_str(v)
 
     # -- low level ------------------------------------------------------------------------
-    def _write(self, topic: str, msg: dict, log_ns: int, publish_ns: int | None = None) -> None:
-        data = _encode(msg).encode()
+    def _write(self, topic: str, msg: dict | str, log_ns: int,
+               publish_ns: int | None = None) -> None:
+        data = msg.encode() if isinstance(msg, str) else _encode(msg)
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"trace {self.path} is closed")
@@ -298,12 +314,15 @@ class TraceWriter:
         self._write(TOPIC_DROPS, msg, _ns(record["t_s"]))
 
     def attention(self, round: int, t_s: float, method: str, scores: Any) -> None:
-        """Attention scores ``[N][H][N]`` of one round on /helper/attention."""
+        """Attention scores ``[N][H][N]`` of one round on /helper/attention, rounded to 6
+        decimals: the helper computes them in float32, and their 17-digit doubles made this
+        channel 90 % of a trace at N = 64 (N * H * N numbers a round) and its slowest part."""
         import numpy as np
 
         arr = np.asarray(scores, dtype=float)
         if arr.ndim != 3:
             raise ValueError(f"scores must be 3-D [N][H][N], got shape {arr.shape}")
+        arr = arr.round(6)
         msg = {"round": to_int(round, "round"), "t_s": float(t_s),
                "method": to_str(method, "method"), "n_agents": int(arr.shape[0]),
                "n_heads": int(arr.shape[1]), "scores": finite_list(arr)}
@@ -335,8 +354,7 @@ class TraceWriter:
         self._write(TOPIC_STATE, {"t_s": float(t_s), "positions": finite_list(pos),
                                   "velocities": finite_list(vel), "arrived": arr_b}, ns)
 
-        style = SceneStyle(self.marker_size_m, self.arrow_seconds, self.arrival_radius_m)
-        self._write(TOPIC_POSES, scene_update(ns, pos, vel, arr_b, bs, dests, style), ns)
+        self._write(TOPIC_POSES, self._painter.paint(ns, pos, vel, arr_b, bs, dests), ns)
 
     # -- closing --------------------------------------------------------------------------
     def close(self, *, interrupted: bool = False, error: str | None = None) -> Path | None:
