@@ -43,6 +43,7 @@ __all__ = [
 Publish = Callable[[str, bytes, "int | None"], None]
 K = wire.Kind
 _ANY_UAV = -1  # an accepted sender: the UAV that the frame's key names
+_KIND_NAMES = {int(k): k.name.lower() for k in K}  # the node events' kind names
 
 
 def _key_uav(key: str) -> int | None:
@@ -245,7 +246,7 @@ class NodeHost:
             from_ok = msg.sender == sender
         if not from_ok or msg.receiver != receiver:
             return self._drop(key, "address", payload)
-        return self._event(kind=K(msg.kind).name.lower(), round=msg.round,
+        return self._event(kind=_KIND_NAMES[msg.kind], round=msg.round,
                            t_sim_s=msg.t_sim_s, array=msg.array, sender=msg.sender)
 
     def _carry_out(self, todo: list, key: str, payload: bytes) -> None:

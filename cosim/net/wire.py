@@ -106,6 +106,7 @@ DTYPES: dict[str, _DType] = {
     "int8": _DType("int8", 3, np.dtype("i1")),
 }
 _DTYPE_BY_CODE = {d.code: d for d in DTYPES.values()}
+_FLOAT32 = DTYPES["float32"]
 _KIND_CODES = {int(k) for k in Kind}
 
 
@@ -273,14 +274,15 @@ def encode(
     kind_code = _check_u("kind", kind, 8)
     if kind_code not in _KIND_CODES:
         raise WireError("kind", f"unknown kind {kind!r}; known: {sorted(_KIND_CODES)}")
-    d = _dtype(dtype)
+    d = DTYPES.get(dtype) if isinstance(dtype, str) else None
+    d = d or _dtype(dtype)
     x = np.asarray(array)
     if x.dtype.kind not in "fiub":
         raise WireError("dtype", f"cannot send array of dtype {x.dtype}")
     x = x.astype(np.float32, copy=False)
     if x.ndim > MAX_NDIM:
         raise WireError("ndim", f"ndim {x.ndim} > {MAX_NDIM}")
-    if any(s > 0xFFFF for s in x.shape):
+    if x.ndim and max(x.shape) > 0xFFFF:
         raise WireError("shape", f"dimension above 65535 in shape {x.shape}")
     if not np.isfinite(x).all():
         raise WireError("nan", "array contains NaN or infinity")
@@ -289,7 +291,9 @@ def encode(
         raise WireError("nan", f"t_sim_s={t_sim_s!r} is not finite")
 
     scale = 1.0
-    if d.name == "int8":
+    if d is _FLOAT32:  # finite float32 is already what goes on the wire: no second pass
+        payload = x.astype(d.np_dtype, copy=False).tobytes()
+    elif d.name == "int8":
         q, scale = quantize_int8(x)
         payload = np.ascontiguousarray(q).tobytes()
     else:
@@ -336,13 +340,22 @@ def peek_header(data) -> WireHeader:
     and that ``data`` has exactly header + payload bytes. The CRC and values are checked by
     :func:`decode`.
     """
-    mv = _byte_view(data)
+    (version, kind, d, flags, sender, receiver, rnd, t_sim, scale, plen, crc, shape,
+     _) = _parse_header(_byte_view(data))
+    return WireHeader(version=version, kind=kind, dtype=d.name, flags=flags, sender=sender,
+                      receiver=receiver, round=rnd, t_sim_s=t_sim, scale=scale,
+                      payload_len=plen, crc32=crc, shape=shape)
+
+
+def _parse_header(mv: memoryview) -> tuple:
+    """:func:`peek_header`'s checks on a byte view; the fields as a plain tuple (with the
+    _DType and the header size), which :func:`decode` reads without building a WireHeader."""
     n = len(mv)
     if n < 4:
         if bytes(mv[:n]) != MAGIC[:n]:
             raise WireError("magic", f"bad magic {bytes(mv[:n])!r}")
         raise WireError("truncated", f"{n} B is shorter than the magic")
-    if bytes(mv[:4]) != MAGIC:
+    if mv[:4] != MAGIC:
         raise WireError("magic", f"bad magic {bytes(mv[:4])!r}, expected {MAGIC!r}")
     if n < 5:
         raise WireError("truncated", f"{n} B ends before the version byte")
@@ -365,7 +378,7 @@ def peek_header(data) -> WireHeader:
     hsize = FIXED_HEADER_SIZE + 2 * ndim
     if n < hsize:
         raise WireError("truncated", f"{n} B ends inside the shape ({hsize} B header)")
-    shape = struct.unpack_from(f"<{ndim}H", mv, FIXED_HEADER_SIZE)
+    shape = _SHAPES[ndim].unpack_from(mv, FIXED_HEADER_SIZE)
     if plen > MAX_PAYLOAD_BYTES:
         raise WireError("oversized", f"payload_len {plen} B > {MAX_PAYLOAD_BYTES} B")
     expected = math.prod(shape) * d.np_dtype.itemsize
@@ -377,20 +390,10 @@ def peek_header(data) -> WireHeader:
         raise WireError("truncated", f"{n} B < {hsize} B header + {plen} B payload")
     if n > hsize + plen:
         raise WireError("oversized", f"{n - hsize - plen} trailing bytes after the payload")
-    return WireHeader(
-        version=version,
-        kind=kind,
-        dtype=d.name,
-        flags=flags,
-        sender=sender,
-        receiver=receiver,
-        round=rnd,
-        t_sim_s=t_sim,
-        scale=scale,
-        payload_len=plen,
-        crc32=crc,
-        shape=tuple(shape),
-    )
+    return version, kind, d, flags, sender, receiver, rnd, t_sim, scale, plen, crc, shape, hsize
+
+
+_SHAPES = [struct.Struct(f"<{k}H") for k in range(MAX_NDIM + 1)]
 
 
 def decode(data, *, expect_kind: int | None = None, expect_shape=None) -> WireMessage:
@@ -400,42 +403,30 @@ def decode(data, *, expect_kind: int | None = None, expect_shape=None) -> WireMe
     be dropped; ``err.reason`` says why.
     """
     mv = _byte_view(data)
-    h = peek_header(mv)
-    hsize = h.header_bytes
-    payload = mv[hsize : hsize + h.payload_len]
+    (version, kind, d, _, sender, receiver, rnd, t_sim, scale, plen, crc_h, shape,
+     hsize) = _parse_header(mv)
+    payload = mv[hsize : hsize + plen]
     crc = zlib.crc32(payload) & 0xFFFFFFFF
-    if crc != h.crc32:
-        raise WireError("crc", f"payload CRC-32 0x{crc:08x} != header 0x{h.crc32:08x}")
-    if not math.isfinite(h.t_sim_s):
-        raise WireError("nan", f"t_sim_s {h.t_sim_s!r} is not finite")
-    d = DTYPES[h.dtype]
+    if crc != crc_h:
+        raise WireError("crc", f"payload CRC-32 0x{crc:08x} != header 0x{crc_h:08x}")
+    if not math.isfinite(t_sim):
+        raise WireError("nan", f"t_sim_s {t_sim!r} is not finite")
     if d.name == "int8":
-        if not (math.isfinite(h.scale) and h.scale > 0):
-            raise WireError("scale", f"int8 scale {h.scale!r} must be finite and > 0")
-    elif h.scale != 1.0:
-        raise WireError("scale", f"scale {h.scale!r} must be 1.0 for {d.name}")
-    raw = np.frombuffer(payload, dtype=d.np_dtype).reshape(h.shape)
+        if not (math.isfinite(scale) and scale > 0):
+            raise WireError("scale", f"int8 scale {scale!r} must be finite and > 0")
+    elif scale != 1.0:
+        raise WireError("scale", f"scale {scale!r} must be 1.0 for {d.name}")
+    raw = np.frombuffer(payload, dtype=d.np_dtype).reshape(shape)
     if d.name == "int8":
         with np.errstate(over="ignore"):  # overflow -> inf -> rejected just below
-            arr = raw.astype(np.float32) * np.float32(h.scale)
+            arr = raw.astype(np.float32) * np.float32(scale)
     else:
         arr = raw.astype(np.float32)  # always a copy: the result owns its memory
     if not np.isfinite(arr).all():
         raise WireError("nan", "payload contains NaN or infinity")
-    if expect_kind is not None and h.kind != int(expect_kind):
-        raise WireError("kind", f"kind {h.kind} where {int(expect_kind)} was expected")
-    if expect_shape is not None and tuple(h.shape) != tuple(int(s) for s in expect_shape):
-        raise WireError("shape", f"shape {h.shape} where {tuple(expect_shape)} was expected")
-    return WireMessage(
-        kind=h.kind,
-        dtype=h.dtype,
-        sender=h.sender,
-        receiver=h.receiver,
-        round=h.round,
-        t_sim_s=h.t_sim_s,
-        array=arr,
-        header_bytes=hsize,
-        payload_bytes=h.payload_len,
-        scale=h.scale,
-        version=h.version,
-    )
+    if expect_kind is not None and kind != int(expect_kind):
+        raise WireError("kind", f"kind {kind} where {int(expect_kind)} was expected")
+    if expect_shape is not None and shape != tuple(int(s) for s in expect_shape):
+        raise WireError("shape", f"shape {shape} where {tuple(expect_shape)} was expected")
+    return WireMessage(kind, d.name, sender, receiver, rnd, t_sim, arr, hsize, plen, scale,
+                       version)
