@@ -79,7 +79,8 @@ class Transfer:
 
 
 def _finite_or_none(x: float) -> float | None:
-    return float(x) if np.isfinite(x) else None
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def _same(x):

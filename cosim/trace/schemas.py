@@ -45,6 +45,8 @@ _NULLABLE_NOTE = ("Nullable numbers are declared 'number' because Foxglove's JSO
 
 
 def to_float(v: Any, key: str) -> float | None:
+    if type(v) is float:  # the common case first: a traced round converts ~100 of these
+        return v if math.isfinite(v) else None
     if v is None:
         return None
     if isinstance(v, (str, bytes)) or v is True or v is False:
@@ -57,6 +59,8 @@ def to_float(v: Any, key: str) -> float | None:
 
 
 def to_int(v: Any, key: str) -> int:
+    if type(v) is int:
+        return v
     if v is True or v is False:
         raise TypeError(f"field {key!r} must be an integer, got {v!r}")
     try:
