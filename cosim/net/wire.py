@@ -167,7 +167,7 @@ class WireHeader:
         return self.payload_len
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)  # not frozen: building a frozen one costs 5x more, once per frame
 class WireMessage:
     """A decoded, validated message. ``array`` is always float32 (dequantized for int8)."""
 
@@ -222,6 +222,11 @@ def _dtype(dtype) -> _DType:
         raise WireError("dtype", f"unknown dtype {dtype!r}; known: {sorted(DTYPES)}") from None
 
 
+def _all_finite(x: np.ndarray) -> bool:
+    """No NaN or infinity in ``x`` (counting is twice as fast as ``isfinite(x).all()``)."""
+    return np.count_nonzero(np.isfinite(x)) == x.size
+
+
 def _byte_view(data) -> memoryview:
     try:
         return memoryview(data).cast("B")
@@ -247,6 +252,8 @@ def quantize_int8(x: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _check_u(name: str, value: int, bits: int) -> int:
+    if type(value) is int and 0 <= value < (1 << bits):  # the common case, without a try
+        return value
     try:
         v = int(value)
     except (TypeError, ValueError):
@@ -284,7 +291,7 @@ def encode(
         raise WireError("ndim", f"ndim {x.ndim} > {MAX_NDIM}")
     if x.ndim and max(x.shape) > 0xFFFF:
         raise WireError("shape", f"dimension above 65535 in shape {x.shape}")
-    if not np.isfinite(x).all():
+    if not _all_finite(x):
         raise WireError("nan", "array contains NaN or infinity")
     t = float(t_sim_s)
     if not math.isfinite(t):
@@ -422,7 +429,7 @@ def decode(data, *, expect_kind: int | None = None, expect_shape=None) -> WireMe
             arr = raw.astype(np.float32) * np.float32(scale)
     else:
         arr = raw.astype(np.float32)  # always a copy: the result owns its memory
-    if not np.isfinite(arr).all():
+    if not _all_finite(arr):
         raise WireError("nan", "payload contains NaN or infinity")
     if expect_kind is not None and kind != int(expect_kind):
         raise WireError("kind", f"kind {kind} where {int(expect_kind)} was expected")
