@@ -21,6 +21,7 @@ lets the orchestrator forward the real bytes at the simulated delivery time.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -69,7 +70,10 @@ class Transfer:
 
     def record(self) -> dict:
         """The /link trace record (JSON-ready), its fields as cosim.trace.schemas defines them."""
-        return {name: _RECORD_AS.get(name, _same)(getattr(self, name)) for name in LINK_FIELDS}
+        rec = dict(zip(LINK_FIELDS, _LINK_VALUES(self)))  # one C call for every field
+        for name, conv in _RECORD_AS.items():
+            rec[name] = conv(rec[name])
+        return rec
 
     @property
     def energy_j(self) -> float:
@@ -83,13 +87,10 @@ def _finite_or_none(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _same(x):
-    return x
-
-
 # the /link fields a Transfer holds in another form than the trace record
 _RECORD_AS = {"pathloss_db": _finite_or_none, "snr_db": _finite_or_none, "los": bool,
               "bandwidth_hz": _finite_or_none}
+_LINK_VALUES = operator.attrgetter(*LINK_FIELDS)
 
 
 @dataclass
