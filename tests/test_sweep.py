@@ -95,9 +95,13 @@ def test_a_failing_cell_does_not_stop_the_others(tmp_path, smoke_policies, smoke
 @pytest.mark.slow
 def test_ray_backend_gives_the_same_table(tmp_path, smoke_policies, smoke_scenario):
     pytest.importorskip("ray")
-    local = run_sweep(smoke_scenario(), tmp_path / "local", options=options(smoke_policies), jobs=2)
+    # two of the four cells: Ray's start and its workers' imports are most of this test's time
+    only = ("method=isha1",)
+    local = run_sweep(smoke_scenario(), tmp_path / "local", options=options(smoke_policies), jobs=2,
+                      only=only)
     ray_out = run_sweep(smoke_scenario(), tmp_path / "ray", options=options(smoke_policies), jobs=2,
-                        backend="ray")
+                        backend="ray", only=only)
+    assert len(ray_out.ran) == 2
     assert not ray_out.failed
     pd.testing.assert_frame_equal(comparable(local.results_path), comparable(ray_out.results_path))
 
