@@ -286,8 +286,9 @@ class Runtime:
     def _begin_episode(self, seed: int, tw) -> EpisodeState:
         """A fresh world, channel and emulator; the nodes are told to forget the last episode."""
         self._inbox(LinkEmulator(), None).drain()  # stragglers of an earlier episode: discarded
-        world = World(self.params, n_envs=1)
-        world.reset(torch.Generator().manual_seed(seed))
+        with torch.inference_mode():  # the plant is data, never differentiated (round.py)
+            world = World(self.params, n_envs=1)
+            world.reset(torch.Generator().manual_seed(seed))
         link = LinkEmulator(self.n, self._channel(seed))
         ep = EpisodeState(
             link, self._inbox(link, tw), tw, world,
