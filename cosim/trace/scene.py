@@ -127,8 +127,8 @@ def _base_station_entity(ts: dict, bs, size: float) -> dict:
 # -- JSON templates ------------------------------------------------------------------------
 # A SceneUpdate is rebuilt every round; building its dicts and encoding them cost more than the
 # rest of a traced round. The same builders above, given holes instead of numbers, are encoded
-# once; a round only formats its numbers into the holes (``repr`` of a float is what the JSON
-# encoder writes), so the bytes are those of encoding the dicts.
+# once; a round only formats its numbers into the holes (``repr`` of a float: the shortest text
+# that reads back as the same double), so the message parses to the dicts' values.
 
 _HOLE = re.compile(r'"\\u0000(\w+)\\u0000"')
 
@@ -138,7 +138,8 @@ def _hole(name: str) -> str:
 
 
 class JsonTemplate:
-    """JSON text with named holes, filled with JSON fragments (``fill(name=text, ...)``)."""
+    """JSON text with named holes: ``obj`` encoded with ``_hole(name)`` strings where values
+    go; :meth:`fill` puts a JSON fragment in each (``{name: text}``)."""
 
     def __init__(self, obj: Any, encode) -> None:
         text = encode(obj)
