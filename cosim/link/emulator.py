@@ -70,7 +70,7 @@ class Transfer:
 
     def record(self) -> dict:
         """The /link trace record (JSON-ready), its fields as cosim.trace.schemas defines them."""
-        rec = dict(zip(LINK_FIELDS, _LINK_VALUES(self)))  # one C call for every field
+        rec = dict(zip(LINK_FIELDS, _LINK_VALUES(self), strict=True))  # one C call for every field
         for name, conv in _RECORD_AS.items():
             rec[name] = conv(rec[name])
         return rec

@@ -193,7 +193,7 @@ class ScenePainter:
             d_size = 2.0 * style.arrival_radius_m if style.arrival_radius_m else 1.5 * size
             ids = ["destination"] if len(dests) == 1 else \
                 [f"destination/{j}" for j in range(len(dests))]
-            ents = [_destination_entity(_TS, i, d, d_size) for i, d in zip(ids, dests)]
+            ents = [_destination_entity(_TS, i, d, d_size) for i, d in zip(ids, dests, strict=True)]
             ents.append(_base_station_entity(_TS, bs, size))
             self._statics_key, self._statics = key, JsonTemplate(ents, self._encode)
         return self._statics
@@ -213,7 +213,7 @@ class ScenePainter:
         speeds = np.where(finite_v, np.linalg.norm(np.where(finite_v[:, None], v3, 0.0),
                                                    axis=1), 0.0).tolist()
         parts = []
-        for i, (p, v, speed) in enumerate(zip(pos.tolist(), v3.tolist(), speeds)):
+        for i, (p, v, speed) in enumerate(zip(pos.tolist(), v3.tolist(), speeds, strict=True)):
             if not finite_p[i]:
                 continue
             vals = {**stamp_, "id": f'"uav/{i}"', "px": repr(p[0]), "py": repr(p[1]),
