@@ -316,7 +316,8 @@ class TraceWriter:
     def attention(self, round: int, t_s: float, method: str, scores: Any) -> None:
         """Attention scores ``[N][H][N]`` of one round on /helper/attention, rounded to 6
         decimals: the helper computes them in float32, and their 17-digit doubles made this
-        channel 90 % of a trace at N = 64 (N * H * N numbers a round) and its slowest part."""
+        channel about two thirds of a trace at N = 64 (N * H * N numbers a round, 237 kB of JSON)
+        and its slowest part."""
         import numpy as np
 
         arr = np.asarray(scores, dtype=float)
