@@ -320,6 +320,38 @@ def test_warm_start_isha1_into_isha2_keeps_reading_the_first_iteration(tmp_path)
     assert not torch.allclose(actions(pol, first)[0], a_ref, atol=1e-3)  # k rows are read
 
 
+def test_warm_start_from_shared_networks_trained_at_another_n(tmp_path):
+    """Shared networks trained with 3 UAVs start a training with 4 (the same weights: it acts
+    as the source rebuilt for 4); per-agent networks at another N are refused, naming
+    world.num_uavs."""
+    from cosim.jobs import checkpoint
+    from cosim.errors import UserError
+
+    shared = "training.share_parameters=true"
+    src = tmp_path / "n3"
+    train(_scn(shared), "isha1", src, episodes=4, seed=0, threads=1, progress=False)
+    ref = Policy.from_state(torch.load(src / CHECKPOINT, weights_only=True)["policy"]).for_uavs(4)
+    scn = _scn(shared, "world.num_uavs=4", f"training.init_from={src}")
+    (tmp_path / "n4").mkdir()
+    tr = Trainer(scn, "isha1", tmp_path / "n4", seed=0, threads=1)
+    checkpoint.warm_start(tr, scn.training.init_from)
+    obs = torch.randn(5, 4, ref.agents.obs_dim)
+
+    def actions(p):
+        x = p.agents.actor_embed(obs)
+        return p.agents.act(x, p.helper("policy", x)[0], deterministic=True)[0]
+
+    assert torch.allclose(actions(tr.policy), actions(ref), atol=1e-6)
+
+    per_agent = tmp_path / "per_agent"
+    train(_scn(), "isha1", per_agent, episodes=2, seed=0, threads=1, progress=False)
+    scn = _scn("world.num_uavs=4", f"training.init_from={per_agent}")
+    (tmp_path / "x").mkdir()
+    tr = Trainer(scn, "isha1", tmp_path / "x", seed=0, threads=1)
+    with pytest.raises(UserError, match="world.num_uavs"):
+        checkpoint.warm_start(tr, scn.training.init_from)
+
+
 def test_training_hash_of_the_shipped_scenarios_is_pinned():
     """A training key added with a default must not change the hash of configurations that
     do not use it: every checkpoint made before would refuse to resume."""

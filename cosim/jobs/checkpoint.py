@@ -210,7 +210,8 @@ def load_state_dict(tr, state: dict[str, Any], source: str) -> None:
 def warm_start(tr, folder_or_file: str) -> None:
     """Start the trainer ``tr``'s networks and entropy weight from another training's
     checkpoint (``training.init_from``; :meth:`agents.networks.SACAgents.warm_start_from`),
-    recorded with the file's hash in the policy's metadata."""
+    recorded with the file's hash in the policy's metadata. A shared-parameter source may
+    have been trained at another N."""
     import hashlib
 
     path = Path(folder_or_file)
@@ -224,6 +225,9 @@ def warm_start(tr, folder_or_file: str) -> None:
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise UserError("training.init_from", f"not a {CHECKPOINT_FORMAT} file", str(src))
     other = Policy.from_state(state["policy"], f"training.init_from {src}")
+    # shared networks trained at another N start this N (the same weights; Vanilla and
+    # per-agent networks are refused, naming world.num_uavs)
+    other = other.for_uavs(tr.policy.num_uavs, source=f"training.init_from {src}")
     try:
         rows = tr.policy.helper.warm_start_from(other.helper)
         tr.policy.agents.warm_start_from(other.agents, message_rows=rows)
