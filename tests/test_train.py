@@ -324,8 +324,8 @@ def test_warm_start_from_shared_networks_trained_at_another_n(tmp_path):
     """Shared networks trained with 3 UAVs start a training with 4 (the same weights: it acts
     as the source rebuilt for 4); per-agent networks at another N are refused, naming
     world.num_uavs."""
-    from cosim.jobs import checkpoint
     from cosim.errors import UserError
+    from cosim.jobs import checkpoint
 
     shared = "training.share_parameters=true"
     src = tmp_path / "n3"
