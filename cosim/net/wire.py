@@ -281,8 +281,7 @@ def encode(
     kind_code = _check_u("kind", kind, 8)
     if kind_code not in _KIND_CODES:
         raise WireError("kind", f"unknown kind {kind!r}; known: {sorted(_KIND_CODES)}")
-    d = DTYPES.get(dtype) if isinstance(dtype, str) else None
-    d = d or _dtype(dtype)
+    d = _dtype(dtype)
     x = np.asarray(array)
     if x.dtype.kind not in "fiub":
         raise WireError("dtype", f"cannot send array of dtype {x.dtype}")

@@ -137,13 +137,16 @@ def _hole(name: str) -> str:
     return f"\x00{name}\x00"
 
 
+def _text(encoded: bytes | str) -> str:
+    return encoded.decode() if isinstance(encoded, bytes) else encoded
+
+
 class JsonTemplate:
     """JSON text with named holes: ``obj`` encoded with ``_hole(name)`` strings where values
     go; :meth:`fill` puts a JSON fragment in each (``{name: text}``)."""
 
     def __init__(self, obj: Any, encode) -> None:
-        text = encode(obj)
-        parts = _HOLE.split(text.decode() if isinstance(text, bytes) else text)
+        parts = _HOLE.split(_text(encode(obj)))
         self.literals, self.names = parts[0::2], parts[1::2]
 
     def fill(self, values: dict[str, str]) -> str:
@@ -180,8 +183,7 @@ class ScenePainter:
         self._uav = {with_arrow: JsonTemplate(_uav_entity(
             _TS, h["id"], pos, h["speed"], h["color"], arrow if with_arrow else None, label,
             h["text"], size, h["arrived"]), encode) for with_arrow in (False, True)}
-        self._colors = {a: JsonTemplate(c, encode).literals[0]
-                        for a, c in ((True, _C_ARRIVED), (False, _C_FLYING))}
+        self._colors = {True: _text(encode(_C_ARRIVED)), False: _text(encode(_C_FLYING))}
         self._statics_key: tuple | None = None
         self._statics: JsonTemplate | None = None
 

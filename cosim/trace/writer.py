@@ -56,8 +56,9 @@ def _numpy_scalar(obj: Any) -> Any:
     return item()
 
 
-# msgspec writes the same compact JSON as json.dumps (shortest round-trip floats), five times
-# faster; the converters of every channel have already replaced non-finite numbers by null.
+# msgspec writes compact JSON as json.dumps does, five times faster (floats in a shortest
+# round-trip form, though not always spelled as repr spells them: 1e-05 is 0.00001); the
+# converters of every channel have already replaced non-finite numbers by null.
 _encode = msgspec.json.Encoder(enc_hook=_numpy_scalar).encode
 
 
