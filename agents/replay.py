@@ -11,7 +11,10 @@ Fields of one entry (all ``(N, ...)``):
   is still in the entry, because the others' messages read its embedding, but it is masked out
   of every loss);
 * ``arrived`` ``(N,)`` bool: the agent reached the destination during the transition (the
-  learner bootstraps it from the absorbing goal state instead of the target V).
+  learner bootstraps it from the absorbing goal state instead of the target V);
+* ``steps`` ``(N,)`` float, only in a buffer made with ``multi_step=True`` (n-step targets,
+  :mod:`agents.nstep`): the env steps the transition spans for that agent, so its target
+  discounts the bootstrap by ``gamma ** steps`` (``rew`` is then the discounted sum).
 
 ``sample`` draws indices with the caller's ``torch.Generator`` and gathers with
 ``index_select``; nothing in ``add`` or ``sample`` reads a tensor value on the host (the fill
@@ -32,7 +35,8 @@ _FIELDS = ("obs", "act", "rew", "next_obs", "active", "arrived")
 
 
 class Batch(NamedTuple):
-    """A minibatch of joint transitions, each field ``(B, N, ...)``."""
+    """A minibatch of joint transitions, each field ``(B, N, ...)``; ``steps`` is None for
+    one-step transitions."""
 
     obs: Tensor
     act: Tensor
@@ -40,6 +44,7 @@ class Batch(NamedTuple):
     next_obs: Tensor
     active: Tensor
     arrived: Tensor
+    steps: Tensor | None = None
 
 
 class ReplayBuffer:
@@ -53,6 +58,7 @@ class ReplayBuffer:
         act_dim: int,
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
+        multi_step: bool = False,
     ):
         if capacity < 1 or n_agents < 1 or obs_dim < 1 or act_dim < 1:
             raise ValueError(
@@ -70,6 +76,9 @@ class ReplayBuffer:
         self.next_obs = torch.zeros(c, n, obs_dim, **f)
         self.active = torch.zeros(c, n, **b)
         self.arrived = torch.zeros(c, n, **b)
+        self.fields = _FIELDS + (("steps",) if multi_step else ())
+        if multi_step:
+            self.steps = torch.ones(c, n, **f)
         self.pos = 0  # next write index
         self.size = 0  # filled entries
 
@@ -84,18 +93,20 @@ class ReplayBuffer:
         next_obs: Tensor,
         active: Tensor,
         arrived: Tensor,
+        steps: Tensor | None = None,
     ) -> None:
-        """Append K joint transitions (each argument ``(K, N, ...)``), overwriting the oldest."""
+        """Append K joint transitions (each argument ``(K, N, ...)``), overwriting the oldest.
+        ``steps`` is required by a ``multi_step`` buffer and refused by the others."""
         k = int(obs.shape[0])
+        if (steps is not None) != ("steps" in self.fields):
+            raise ValueError("steps must be given exactly when the buffer is multi_step")
         if k == 0:
             return
+        values = (obs, act, rew, next_obs, active, arrived) + (() if steps is None else (steps,))
         if k > self.capacity:  # keep the newest capacity entries
-            obs, act, rew, next_obs, active, arrived = (
-                t[-self.capacity :] for t in (obs, act, rew, next_obs, active, arrived)
-            )
+            values = tuple(t[-self.capacity :] for t in values)
             k = self.capacity
         end = self.pos + k
-        values = (obs, act, rew, next_obs, active, arrived)
         if end <= self.capacity:
             self._write(slice(self.pos, end), *values)
         else:
@@ -106,7 +117,7 @@ class ReplayBuffer:
         self.size = min(self.size + k, self.capacity)
 
     def _write(self, sl: slice, *values: Tensor) -> None:
-        for name, value in zip(_FIELDS, values, strict=True):
+        for name, value in zip(self.fields, values, strict=True):
             getattr(self, name)[sl] = value
 
     def sample(self, batch_size: int, generator: torch.Generator | None = None) -> Batch:
@@ -116,7 +127,7 @@ class ReplayBuffer:
         idx = torch.randint(
             self.size, (batch_size,), generator=generator, device=self.obs.device
         )
-        return Batch(*(torch.index_select(getattr(self, name), 0, idx) for name in _FIELDS))
+        return Batch(*(torch.index_select(getattr(self, name), 0, idx) for name in self.fields))
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -126,7 +137,7 @@ class ReplayBuffer:
             "pos": self.pos,
             "size": self.size,
         }
-        for name in _FIELDS:
+        for name in self.fields:
             state[name] = getattr(self, name)[: self.size].clone()
         return state
 
@@ -137,7 +148,9 @@ class ReplayBuffer:
                 f"scenario {self.capacity}"
             )
         size = int(state["size"])
-        for name in _FIELDS:
+        for name in self.fields:
+            if name not in state:
+                raise ValueError(f"replay buffer field {name!r} is missing (n-step setting?)")
             value = state[name]
             target = getattr(self, name)
             if tuple(value.shape[1:]) != tuple(target.shape[1:]) or value.shape[0] != size:

@@ -6,6 +6,7 @@ a state value V and a Polyak-averaged target V. For a minibatch of joint transit
 ``(s, a, r, s')`` and actions ``a~ ~ pi(.|s)`` re-sampled with the reparameterisation trick::
 
     J_Q  = E[ 1/2 sum_i (Q_i(s, a) - y)^2 ],        y = r + gamma * V_target(s')
+    (with n-step transitions, agents.nstep: y = sum_j gamma^j r_{t+j} + gamma^m V_target(s_{t+m}))
     J_V  = E[ 1/2 (V(s) - (min_i Q_i(s, a~) - lambda log pi(a~|s)))^2 ]
     J_pi = E[ lambda log pi(a~|s) - min_i Q_i(s, a~) ]
     J_lambda = E[ -log(lambda) (log pi(a~|s) + H_target) ]   (only when lambda is auto-tuned)
@@ -292,7 +293,10 @@ class SACLearner:
             vt = fused_mlp([ag.v_target.head], self._head_input(xt, mt)).squeeze(-1)
             goal = 0.0 if cfg.absorbing_value is None else cfg.absorbing_value
             boot = vt.masked_fill(arrived, goal)
-            y = rew + cfg.gamma * boot
+            if batch.steps is None:
+                y = rew + cfg.gamma * boot
+            else:  # n-step transitions (agents.nstep): rew is the discounted sum of m rounds
+                y = rew + torch.pow(cfg.gamma, batch.steps.transpose(0, 1)) * boot
 
         # ---- policy and V on s: one fused encoder, one helper call, fused hidden head layers
         x_pv = fused_mlp([ag.policy.encoder, ag.v.encoder], torch.cat((obs, obs), dim=0))

@@ -224,10 +224,24 @@ def test_replay_ring_and_state():
     other = ReplayBuffer(5, 2, 4, 2)
     other.load_state_dict(buf.state_dict())
     g1, g2 = torch.Generator().manual_seed(4), torch.Generator().manual_seed(4)
-    for x, y in zip(buf.sample(6, g1), other.sample(6, g2), strict=True):
+    a, b = buf.sample(6, g1), other.sample(6, g2)
+    assert a.steps is None and b.steps is None  # one-step transitions
+    for x, y in zip(a[:-1], b[:-1], strict=True):
         assert torch.equal(x, y)
     with pytest.raises(ValueError, match="empty"):
         ReplayBuffer(3, 2, 4, 2).sample(1)
+    # a multi-step buffer keeps each agent's step count, and needs it
+    multi = ReplayBuffer(5, 2, 4, 2, multi_step=True)
+    rows = (torch.zeros(3, 2, 4), torch.zeros(3, 2, 2), torch.zeros(3, 2), torch.zeros(3, 2, 4),
+            torch.ones(3, 2, dtype=torch.bool), torch.zeros(3, 2, dtype=torch.bool))
+    with pytest.raises(ValueError, match="steps"):
+        multi.add(*rows)
+    with pytest.raises(ValueError, match="steps"):
+        buf.add(*rows, steps=torch.ones(3, 2))
+    multi.add(*rows, steps=torch.tensor([[1.0, 2.0], [3.0, 1.0], [2.0, 2.0]]))
+    assert sorted(multi.sample(50, g1).steps.unique().tolist()) == [1.0, 2.0, 3.0]
+    with pytest.raises(ValueError, match="steps"):
+        multi.load_state_dict(buf.state_dict())
 
 
 @pytest.mark.parametrize("method", ["mha3", "isha3", "isha1"])

@@ -55,8 +55,9 @@ def training_hash(scn: Scenario) -> str:
     data = scn.model_dump(mode="json", exclude=set(RESUME_FREE_KEYS))
     for key in RESUME_FREE_TRAINING_KEYS:
         data["training"].pop(key, None)
-    if data["training"].get("init_from") is None:  # keys added later leave older hashes alone
-        data["training"].pop("init_from", None)
+    for key, default in (("init_from", None), ("n_step", 1)):  # keys added later, at their
+        if data["training"].get(key, default) == default:  # defaults, leave older hashes alone
+            data["training"].pop(key, None)
     # after loading, the crossing reference N is None or the N flown: it says nothing more
     data["world"]["start"].pop("crossing_reference_uavs", None)
     for key in ("compute", "compute_helper_s", "compute_agent_s"):  # training has no radio
@@ -154,6 +155,7 @@ def state_dict(tr) -> dict[str, Any]:
         "policy": tr.policy.to_state(),
         "learner": tr.learner.state_dict(),
         "replay": tr.buffer.state_dict(),
+        **({} if tr.window is None else {"nstep": tr.window.state_dict()}),
         "generators": {k: g.get_state() for k, g in tr.gens.items()},
         "world": tr.world.state_dict(),
         "episodes": {
@@ -186,6 +188,8 @@ def load_state_dict(tr, state: dict[str, Any], source: str) -> None:
     tr.policy.meta.update(loaded.meta)
     tr.learner.load_state_dict(state["learner"])
     tr.buffer.load_state_dict(state["replay"])
+    if tr.window is not None:
+        tr.window.load_state_dict(state["nstep"])
     for k, g in tr.gens.items():
         g.set_state(state["generators"][k])
     tr.world.load_state_dict(state["world"])

@@ -52,6 +52,7 @@ from typing import Any
 
 import torch
 
+from agents.nstep import NStepWindow
 from agents.replay import ReplayBuffer
 from agents.sac import SACConfig, SACLearner
 from agents.spaces import ACT_DIM
@@ -185,7 +186,10 @@ class Trainer:
             self.config,
             generator=_generator(self.seed, "learner"),
         )
-        self.buffer = ReplayBuffer(int(t.buffer_size), n, self.world_params.obs_dim, ACT_DIM)
+        self.buffer = ReplayBuffer(int(t.buffer_size), n, self.world_params.obs_dim, ACT_DIM,
+                                   multi_step=t.n_step > 1)
+        # n-step targets: transitions enter the buffer n - 1 steps late, summed (agents.nstep)
+        self.window = NStepWindow(t.n_step, t.gamma) if t.n_step > 1 else None
         self.world = World(self.world_params, n_envs=self.n_envs)
         n_e = self.n_envs
         self.episode = 0  # finished episodes
@@ -245,9 +249,14 @@ class Trainer:
         a = a * active.unsqueeze(-1)
         next_obs, reward, info = world.step(a, self.dt, self.gens["env"])
         idx = live.nonzero().squeeze(1)
-        self.buffer.add(
-            obs[idx], a[idx], reward[idx], next_obs[idx], active[idx], info["just_arrived"][idx]
-        )
+        if self.window is None:
+            self.buffer.add(obs[idx], a[idx], reward[idx], next_obs[idx], active[idx],
+                            info["just_arrived"][idx])
+        else:
+            ready = self.window.push(obs, a, reward, next_obs, active, info["just_arrived"],
+                                     live, info["done"] & live)
+            if ready is not None:
+                self.buffer.add(*ready)
         self.ep_return += reward.to(torch.float64)
         self.env_steps += int(idx.numel())
         self.obs = next_obs

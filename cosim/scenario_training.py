@@ -1,0 +1,66 @@
+"""The `training` section of the scenario schema (cosim.scenario imports it): multi-agent SAC
+under a perfect channel (cosim.jobs.train), its replay, targets, checkpoints and warm starts."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from cosim.schema_types import NO_BOOL, NonNegative, NonNegativeInt, Positive, PositiveInt, Section
+
+__all__ = ["TrainingConfig"]
+
+
+class TrainingConfig(Section):
+    episodes: PositiveInt = Field(1000, description="training episodes")
+    n_envs: PositiveInt = Field(16, description="environments stepped at once")
+    batch_size: PositiveInt = Field(256, description="SAC minibatch")
+    buffer_size: PositiveInt = Field(200_000, description="replay capacity")
+    gamma: Annotated[float, Field(gt=0, le=1), NO_BOOL] = Field(0.99, description="discount")
+    tau: Annotated[float, Field(gt=0, le=1), NO_BOOL] = Field(0.005, description="Polyak rate")
+    lr: Positive = Field(3e-4, description="Adam learning rate")
+    entropy: Annotated[float | Literal["auto"], NO_BOOL] = Field(
+        "auto", description="SAC lambda, or auto-tuned"
+    )
+    entropy_init: Positive = Field(1.0, description="initial lambda when entropy is auto")
+    entropy_lr: Annotated[Positive | None, NO_BOOL] = Field(
+        None, description="Adam learning rate of log(lambda) when auto; None = lr"
+    )
+    updates_per_step: PositiveInt = Field(1, description="updates per env step")
+    n_step: Annotated[int, Field(ge=1, le=64), NO_BOOL] = Field(
+        1, description="steps of reward summed before the target V bootstraps (n-step "
+        "targets: an arrival's value reaches n rounds back per target lag); 1 = the paper's "
+        "one-step SAC target"
+    )
+    warmup_steps: NonNegativeInt = Field(1000, description="random-action steps")
+    checkpoint_every: PositiveInt = Field(
+        50, description="episodes between checkpoints: validation and the policy files"
+    )
+    resume_every_min: NonNegative = Field(
+        10.0, description="training minutes between resume states (checkpoint.pt with the "
+        "replay buffer, and curve.png), taken at a checkpoint; also at the end and on a clean "
+        "stop (0: at every checkpoint)"
+    )
+    beta: Annotated[Positive | None, NO_BOOL] = Field(
+        None, description="attention temperature; None = sqrt(63)"
+    )
+    share_parameters: bool = Field(
+        False,
+        description="one set of networks (policy, twin Q, V) for all agents; the paper trains "
+        "one per agent. Observations carry no agent index, so exchangeable agents learn from "
+        "N times the samples per network",
+    )
+    init_from: str | None = Field(
+        None, description="warm start: a training folder (or its checkpoint.pt) whose networks "
+        "and entropy weight start this one (new optimizer and buffer). Message inputs start at "
+        "zero unless the source's message is a prefix of this one (same method; ISHA_j into "
+        "ISHA_k, j <= k): then its modules and inputs carry over")
+    threads: Annotated[int, Field(ge=0, le=1024), NO_BOOL] = Field(
+        0, description="torch threads for training (0: every core this process may use)"
+    )
+    validation_episodes: NonNegativeInt = Field(
+        0,
+        description="deterministic validation episodes at every checkpoint (own seed stream); "
+        "the best policy so far is kept as policy_best.pt (0: off)",
+    )
