@@ -13,7 +13,9 @@ the real time since launch (adds start-up), updates and episodes, and the evalua
         [--methods vanilla mha3 isha3 isha1] [--scenario FILE] [--set KEY=VALUE ...]
         [--out DIR]
 
-Run it on a quiet machine: it measures wall time.
+Run it on a quiet machine: it measures wall time. The README's table ("Train a policy in
+minutes") is this benchmark with the paper's settings and with
+``--set training.n_step=5 --set training.share_parameters=true``.
 """
 
 from __future__ import annotations

@@ -115,6 +115,9 @@ training:                # multi-agent SAC (agents/sac.py), perfect channel, 0.1
   entropy_init: 0.1      # [ours] the rewards are <= 1 per round, so lambda = 1 would drown them
   entropy_lr: 3.0e-4     # [ours] slower than lr: at 1e-3 lambda collapsed before any arrival
   updates_per_step: 1    # [ours] one update per batched env step (64 transitions)
+                         # (one-step targets and per-agent networks, the paper's setting;
+                         # --set training.n_step=5 --set training.share_parameters=true
+                         # trains every method in 4-8 minutes: README "Train a policy in minutes")
   warmup_steps: 20000    # [ours] uniform random actions for the first 20000 transitions
   checkpoint_every: 64   # [ours] episodes between checkpoints (validation, policy files)
   resume_every_min: 10   # [ours] the resume state holds the replay buffer (~90 MB): written
