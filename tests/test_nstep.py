@@ -1,5 +1,5 @@
-"""n-step transitions (agents.nstep) against a plain per-environment, per-agent reference, the
-learner's n-step target, and a training with `training.n_step` that resumes exactly."""
+"""n-step transitions (agents.nstep) against a plain per-environment, per-agent reference, and a
+training with `training.n_step` that resumes exactly (the learner's n-step target: test_sac)."""
 
 from __future__ import annotations
 
@@ -9,14 +9,9 @@ import pandas as pd
 import pytest
 import torch
 
-from agents.networks import SACAgents
 from agents.nstep import NStepWindow
-from agents.replay import Batch
-from agents.sac import SACConfig, SACLearner
 from cosim import scenario as scn_mod
 from cosim.jobs.train import CHECKPOINT, LOG, Trainer, train
-from helper import HelperBank
-from helper.batched import StackedMessages
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "scenarios" / "smoke.yaml"
@@ -104,55 +99,6 @@ def test_window_state_round_trip_continues_the_same():
             assert torch.equal(x, y)
     with pytest.raises(ValueError, match="n=3"):
         NStepWindow(2, 0.95).load_state_dict(a.state_dict())
-
-
-def _learner(seed=0):
-    torch.manual_seed(seed)
-    bank = HelperBank("isha1", 3)
-    ag = SACAgents(3, bank.message_dim)
-    cfg = SACConfig(gamma=0.9, tau=0.01, lr=1e-3, absorbing_value=10.0)
-    return SACLearner(ag, StackedMessages(bank), bank.parameters(), cfg,
-                      torch.Generator().manual_seed(seed)), bank
-
-
-def _batch(b=32, n=3, seed=0) -> Batch:
-    g = torch.Generator().manual_seed(seed)
-    active = torch.rand(b, n, generator=g) < 0.8
-    return Batch(
-        obs=torch.rand(b, n, 4, generator=g) * 2 - 1,
-        act=(torch.rand(b, n, 2, generator=g) * 2 - 1) * active.unsqueeze(-1),
-        rew=torch.rand(b, n, generator=g), next_obs=torch.rand(b, n, 4, generator=g) * 2 - 1,
-        active=active, arrived=(torch.rand(b, n, generator=g) < 0.2) & active,
-        steps=torch.randint(1, 4, (b, n), generator=g).float(),
-    )
-
-
-def _q_loss_by_hand(learner, bank, batch: Batch) -> torch.Tensor:
-    ag, cfg = learner.agents, learner.config
-    with torch.no_grad():
-        xt = ag.v_target_embed(batch.next_obs)
-        vt = ag.v_target_value(xt, bank("v", xt, batch.active & ~batch.arrived)[0])
-        boot = torch.where(batch.arrived, torch.full_like(vt, cfg.absorbing_value), vt)
-        y = batch.rew + cfg.gamma ** batch.steps * boot
-        xq1, xq2 = ag.q_embed(batch.obs, batch.act)
-        q1, q2 = ag.q_values(xq1, bank("q1", xq1, batch.active)[0],
-                             xq2, bank("q2", xq2, batch.active)[0])
-        w = batch.active.float()
-        return 0.5 * (w * ((q1 - y) ** 2 + (q2 - y) ** 2)).sum() / w.sum()
-
-
-def test_learner_discounts_the_bootstrap_by_gamma_to_the_steps():
-    learner, bank = _learner()
-    batch = _batch()
-    want = _q_loss_by_hand(learner, bank, batch)
-    torch.testing.assert_close(learner.update(batch)["q_loss"], want, rtol=1e-4, atol=1e-5)
-    # one step everywhere is the one-step target; more steps change the loss
-    one, _ = _learner()
-    plain, _ = _learner()
-    ones = batch._replace(steps=torch.ones_like(batch.steps))
-    q_one = one.update(ones)["q_loss"]
-    torch.testing.assert_close(q_one, plain.update(batch._replace(steps=None))["q_loss"])
-    assert abs(float(q_one) - float(want)) > 1e-3
 
 
 @pytest.mark.slow

@@ -82,7 +82,8 @@ def _learner(method="isha1", n=3, gamma=0.9, absorbing=10.0, entropy="auto", see
                       torch.Generator().manual_seed(seed)), bank
 
 
-def _batch(b=32, n=3, seed=0, active_p=0.8, arrived_p=0.2) -> Batch:
+def _batch(b=32, n=3, seed=0, active_p=0.8, arrived_p=0.2, multi_step=False) -> Batch:
+    """Random joint transitions; ``multi_step``: each agent's transition spans 1-3 steps."""
     g = torch.Generator().manual_seed(seed)
     active = torch.rand(b, n, generator=g) < active_p
     return Batch(
@@ -92,11 +93,13 @@ def _batch(b=32, n=3, seed=0, active_p=0.8, arrived_p=0.2) -> Batch:
         next_obs=torch.rand(b, n, 4, generator=g) * 2 - 1,
         active=active,
         arrived=(torch.rand(b, n, generator=g) < arrived_p) & active,
+        steps=torch.randint(1, 4, (b, n), generator=g).float() if multi_step else None,
     )
 
 
 def _q_loss_by_hand(learner: SACLearner, bank: HelperBank, batch: Batch) -> torch.Tensor:
-    """J_Q from the public network API, with the goal state's value for arrivals."""
+    """J_Q from the public network API, with the goal state's value for arrivals (n-step
+    transitions: the bootstrap discounted by gamma ** steps)."""
     ag, cfg = learner.agents, learner.config
     # landed agents are silent: the messages of a state see only the agents flying in it
     flying, flying_next = batch.active, batch.active & ~batch.arrived
@@ -104,7 +107,8 @@ def _q_loss_by_hand(learner: SACLearner, bank: HelperBank, batch: Batch) -> torc
         xt = ag.v_target_embed(batch.next_obs)
         vt = ag.v_target_value(xt, bank("v", xt, flying_next)[0])
         boot = torch.where(batch.arrived, torch.full_like(vt, cfg.absorbing_value), vt)
-        y = batch.rew + cfg.gamma * boot
+        discount = cfg.gamma if batch.steps is None else cfg.gamma ** batch.steps
+        y = batch.rew + discount * boot
         xq1, xq2 = ag.q_embed(batch.obs, batch.act)
         q1, q2 = ag.q_values(xq1, bank("q1", xq1, flying)[0], xq2, bank("q2", xq2, flying)[0])
         w = batch.active.float()
@@ -123,6 +127,20 @@ def test_critic_loss_uses_the_goal_value_and_masks_landed_agents():
     rew[~batch.active] += 100.0
     s2 = learner2.update(batch._replace(rew=rew))
     torch.testing.assert_close(s2["q_loss"], stats["q_loss"])
+
+
+def test_critic_loss_of_n_step_transitions_discounts_by_gamma_to_the_steps():
+    learner, bank = _learner()
+    batch = _batch(multi_step=True)
+    want = _q_loss_by_hand(learner, bank, batch)
+    torch.testing.assert_close(learner.update(batch)["q_loss"], want, rtol=1e-4, atol=1e-5)
+    # one step everywhere is the one-step target; more steps change the loss
+    one, _ = _learner()
+    plain, _ = _learner()
+    ones = batch._replace(steps=torch.ones_like(batch.steps))
+    q_one = one.update(ones)["q_loss"]
+    torch.testing.assert_close(q_one, plain.update(batch._replace(steps=None))["q_loss"])
+    assert abs(float(q_one) - float(want)) > 1e-3
 
 
 def test_policy_loss_trains_the_actor_only():
