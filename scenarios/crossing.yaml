@@ -1,5 +1,5 @@
 # A benchmark where coordination needs the helper's messages (ours, beyond the paper).
-# Eight UAVs start on a circle and each flies to a point near the opposite side, so the routes
+# Sixteen UAVs start on a circle and each flies to a point near the opposite side, so the routes
 # cross inside the circle, at places and times that differ from episode to episode. A UAV observes only
 # its own state (offset to its own destination, velocity, position): nothing it senses says
 # where the others are or when they reach the centre. That knowledge can only come in the
@@ -8,13 +8,17 @@
 #   [paper]  as in the paper's simulation   [ours]  our choice and why   [TR] 3GPP default
 # `cosim validate scenarios/crossing.yaml` checks it.
 name: crossing
-description: 8 UAVs at 20 m/s cross a 120 m circle on jittered chords; BS 707 m away; DL power sweep
+description: 16 UAVs at 20 m/s cross a 120 m circle on jittered chords; BS 707 m away; DL power sweep
 method: isha3            # [paper] the proposed method; the sweep below runs all five
 seed: 0
 
 world:
-  num_uavs: 8            # [ours] eight routes crossing inside a 240 m circle: a real conflict
-                         # (straight flights have collision risk 0.092)
+  num_uavs: 16           # [ours] sixteen routes crossing inside a 240 m circle: straight
+                         # flights have collision risk 0.189, a controller that knows every
+                         # position 0.0044 (benchmarks/bench_message_ceiling.py, 200 starts).
+                         # At 8 routes (risk 0.092) a policy flying on its own state alone
+                         # (`none`) was as safe as every communicating method: the denser
+                         # crossing leaves a convention less room (policies README, attempt 9)
   area_m: [1000, 1000]   # [paper] 1000 m x 1000 m
   altitude_m: 50         # [paper] h = 50 m
   destination_m: [0, 0]  # unused: the crossing start gives each UAV its own destination
@@ -22,8 +26,7 @@ world:
     mode: crossing
     crossing_center_m: [500, 500]  # [ours] the centre of the area: 707 m from the BS
     crossing_radius_m: 120         # [ours] 240 m trips (12 s at full speed) on a circle small
-                                   # enough that 8 routes crowd its inside: straight flights
-                                   # have collision risk 0.092 (benchmarks/bench_message_ceiling.py)
+                                   # enough that 16 routes crowd its inside
     crossing_radius_jitter_m: 24   # [ours] +-24 m (a fifth of the radius): arrival times at the
                                    # crossings differ by up to +-1.2 s, so the order in which
                                    # UAVs meet cannot be known from one's own state
@@ -34,15 +37,16 @@ world:
                                    # slot (slots taken in a random order): the directions the
                                    # others come from are not known either
     min_separation_m: 20           # [ours] no UAV starts inside another's collision radius
-    crossing_reference_uavs: 8     # [ours] the radius, its jitter and the horizon are for N = 8;
-                                   # at another world.num_uavs they grow with sqrt(N / 8): the
+    crossing_reference_uavs: 16    # [ours] the radius, its jitter and the horizon are for N = 16;
+                                   # at another world.num_uavs they grow with sqrt(N / 16): the
                                    # same density of routes inside the circle (a shared policy
                                    # flies any N; see cosim/scenario_scale.py)
   max_speed_mps: 20      # [ours] slow enough to react: a UAV told of a neighbour 40 m away
                          # has 1 s to turn. A controller that knows every position (what a
-                         # perfect message could carry) cuts the risk from 0.092 to 0.001 at
-                         # 20 m/s, but only from 0.078 to 0.044 at 50 m/s: at the paper's
-                         # speed there is little for a message to win
+                         # perfect message could carry) cuts the risk from 0.189 to 0.0044
+                         # at 20 m/s; at N = 8, from 0.092 to 0.001 at 20 m/s but only from
+                         # 0.078 to 0.044 at 50 m/s: at the paper's speed there is little for
+                         # a message to win
   max_accel_mps2: 25     # [ours] as the paper scenario: 2.5 g, full speed in 2 s
   wind:
     model: gaussian      # [paper] random wind perturbation
@@ -58,13 +62,13 @@ world:
   reward:
     goal_cap: 1.0        # [paper] r_g = 1
     distance_unit_m: 20  # [ours] as the paper scenario (r+ = r_g on the arrival circle)
-    collision_weight: 0.0  # [ours] the paper's r- is off: with 8 UAVs its sum over everybody is a
+    collision_weight: 0.0  # [ours] the paper's r- is off: with 16 UAVs its sum over everybody is a
                            # ~-0.25 per round that a UAV can neither see nor change far from the
                            # others (noise in the return); the penalty below replaces it
     min_distance_m: 1.0    # [ours] guard of the ^-0.5 singularity
     collision_penalty: 1.0   # [ours] per round and neighbour, ramped from 0 at 40 m to 1 at
                              # contact: flying straight through the others costs about 28 per
-                             # UAV, so avoiding pays, and arriving still pays more than hovering
+                             # UAV at N = 8 (more at 16), so avoiding pays, and arriving still pays more than hovering
                              # (at 10 with a 30 m ramp, an earlier geometry's SAC learnt to keep
                              # away and never arrive)
     safety_radius_m: 40.0    # [ours] 4 collision radii, 2 s at full speed: the cost starts
@@ -80,8 +84,9 @@ radio:
   carrier_ghz: 2.0       # [paper] 2 GHz
   bs_position_m: [1000, 1000]  # [paper] the BS at the corner: the centre is 707 m away, the
                                # circle 563-851 m. At 707 m (LoS) a DL fits the 0.5 s cap from
-                               # about 27.6 dBm (ISHA_1), 32.4 dBm (MHA_3, ISHA_3), 37.2 dBm
-                               # (Vanilla), so the sweep below crosses each method's threshold
+                               # about 27.7 dBm (ISHA_1, 672 bits), 32.4 dBm (MHA_3, ISHA_3, 2016
+                               # bits), 44.2 dBm (Vanilla, 15 x 2016 bits at N = 16; 40.9 at
+                               # N = 8), so the sweep below crosses each method's threshold
   bs_height_m: 10        # [TR] UMi BS antenna height
   los_model: los         # [ours] always LoS, as the paper scenario (NLoS at 700 m carries nothing)
   shadowing: false       # [ours] deterministic links, comparable cell to cell
@@ -106,9 +111,9 @@ training:                # as the paper scenario unless said
   episodes: 20000        # [ours] an upper bound: trainings of the shipped policies were cut by
                          # --time-budget (cosim/policies/crossing/README.md says how long each ran)
   n_envs: 64             # [ours] as the paper scenario
-  batch_size: 64         # [ours] 64 joint transitions are 512 agent samples for the shared
-                         # networks (twice what each per-agent network of the paper scenario
-                         # sees at 256); updates are the cost on a CPU, and a smaller batch
+  batch_size: 64         # [ours] 64 joint transitions are 1024 agent samples for the shared
+                         # networks (four times what each per-agent network of the paper
+                         # scenario sees at 256); updates are the cost on a CPU, and a smaller batch
                          # buys ~4x the updates of 256
   buffer_size: 400000    # [ours] as the paper scenario
   gamma: 0.99            # [ours] as the paper scenario
@@ -121,8 +126,8 @@ training:                # as the paper scenario unless said
   warmup_steps: 20000
   checkpoint_every: 64
   share_parameters: true # [ours] the UAVs are exchangeable here (random slots, no index in the
-                         # observation): one set of networks learns from 8x the samples, and
-                         # its products run as one large matmul instead of 8 small ones
+                         # observation): one set of networks learns from 16x the samples, and
+                         # its products run as one large matmul instead of 16 small ones
   threads: 1             # [ours] two trainings at a time on two cores
   validation_episodes: 50
 
@@ -131,5 +136,5 @@ evaluation:
 
 sweep:                   # value of communication under the radio: every method vs DL power
   method: [none, vanilla, mha3, isha3, isha1]
-  radio.downlink.power_dbm: [20, 24, 28, 32, 36, 40]
+  radio.downlink.power_dbm: [24, 28, 32, 36, 40, 44, 48]  # 24: every DL stale; 48: all fit
   seed: [0, 1, 2]

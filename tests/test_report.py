@@ -91,7 +91,8 @@ def test_proportion_bands_never_leave_unit_interval():
 def test_crossing_start_is_not_forced_into_a_cluster():
     scn = S.load(ROOT / "scenarios" / "crossing.yaml",
                  ["world.horizon_s=3", "world.start.crossing_destination_jitter=0"])
-    pol = Policy.fresh("isha3", 8, seed=0, obs_dim=scn.world.obs_dim,
+    n = scn.world.num_uavs
+    pol = Policy.fresh("isha3", n, seed=0, obs_dim=scn.world.obs_dim,
                        share_parameters=True)
     r = trajectory_rollout(scn, pol, seed=0)
     assert r["start_mode"] == "crossing"
@@ -99,7 +100,7 @@ def test_crossing_start_is_not_forced_into_a_cluster():
     centre = np.array(scn.world.start.crossing_center_m)
     # each UAV flies to its own antipodal point through the centre, not to one common goal
     assert np.allclose(start + dest, 2 * centre, atol=1e-3)
-    assert len({tuple(np.round(d, 3)) for d in dest}) == 8
+    assert len({tuple(np.round(d, 3)) for d in dest}) == n
     paper = S.load(ROOT / "scenarios" / "paper.yaml", ["world.horizon_s=3"])
     p = trajectory_rollout(paper, Policy.fresh("isha3", 4, seed=0), seed=0)
     assert p["start_mode"] == "clustered"

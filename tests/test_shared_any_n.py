@@ -20,32 +20,32 @@ CROSSING = str(S.builtin_path("crossing"))
 @pytest.fixture(scope="module")
 def shared_isha1():
     pol = load_shipped("isha1", "crossing")
-    assert pol.agents.shared and pol.num_uavs == 8
+    assert pol.agents.shared and pol.num_uavs == 16
     return pol
 
 
 def test_the_rebuilt_policy_is_the_same_networks(shared_isha1):
-    """At N = 16 with the 8 extra UAVs landed (silent: they enter nobody's message), the first
-    8 get the messages and actions the N = 8 policy gives them. The extra UAVs are then
-    switched on: the messages of the first 8 move, so the rebuilt helper does read them."""
-    big = shared_isha1.for_uavs(16)
-    assert big.num_uavs == 16 and big.meta["trained_num_uavs"] == 8
-    assert shared_isha1.for_uavs(8) is shared_isha1
+    """At N = 32 with the 16 extra UAVs landed (silent: they enter nobody's message), the first
+    16 get the messages and actions the N = 16 policy gives them. The extra UAVs are then
+    switched on: the messages of the first 16 move, so the rebuilt helper does read them."""
+    big = shared_isha1.for_uavs(32)
+    assert big.num_uavs == 32 and big.meta["trained_num_uavs"] == 16
+    assert shared_isha1.for_uavs(16) is shared_isha1
     g = torch.Generator().manual_seed(3)
-    obs = torch.randn(5, 16, shared_isha1.agents.obs_dim, generator=g)
-    flying = torch.zeros(5, 16, dtype=torch.bool)
-    flying[:, :8] = True
+    obs = torch.randn(5, 32, shared_isha1.agents.obs_dim, generator=g)
+    flying = torch.zeros(5, 32, dtype=torch.bool)
+    flying[:, :16] = True
     with torch.no_grad():
-        x8 = shared_isha1.agents.actor_embed(obs[:, :8])
-        m8 = shared_isha1.helper("policy", x8)[0]
-        mean8, _ = shared_isha1.agents.policy_params(x8, m8)
-        x16 = big.agents.actor_embed(obs)
-        m16 = big.helper("policy", x16, flying)[0]
-        mean16, _ = big.agents.policy_params(x16, m16)
-        m_all = big.helper("policy", x16)[0]
-    assert torch.allclose(m16[:, :8], m8, atol=1e-5)
-    assert torch.allclose(mean16[:, :8], mean8, atol=1e-5)
-    assert (m_all[:, :8] - m8).abs().max() > 1e-2
+        x16 = shared_isha1.agents.actor_embed(obs[:, :16])
+        m16 = shared_isha1.helper("policy", x16)[0]
+        mean16, _ = shared_isha1.agents.policy_params(x16, m16)
+        x32 = big.agents.actor_embed(obs)
+        m32 = big.helper("policy", x32, flying)[0]
+        mean32, _ = big.agents.policy_params(x32, m32)
+        m_all = big.helper("policy", x32)[0]
+    assert torch.allclose(m32[:, :16], m16, atol=1e-5)
+    assert torch.allclose(mean32[:, :16], mean16, atol=1e-5)
+    assert (m_all[:, :16] - m16).abs().max() > 1e-2
 
 
 def test_vanilla_and_per_agent_policies_are_refused_at_another_n(tmp_path, capsys):
@@ -89,7 +89,7 @@ def test_the_shipped_shared_policy_flies_4_8_and_16_in_the_cosimulation(tmp_path
 @pytest.mark.slow
 @pytest.mark.zenoh
 def test_node_processes_rebuild_the_shared_policy_for_the_runs_n(tmp_path):
-    """The node processes load the N = 8 file and rebuild it for N = 4 (`--num-uavs`): the same
+    """The node processes load the N = 16 file and rebuild it for N = 4 (`--num-uavs`): the same
     physics as direct calls."""
     cols = ["travel_time_mean_s", "collision_risk", "rounds", "energy_ul_j", "energy_dl_j"]
     direct = _run(tmp_path, "direct", 4, "--transport", "direct")
@@ -130,5 +130,7 @@ def test_the_crossing_circle_grows_with_the_root_of_n():
 def test_the_reference_leaves_the_training_hash_at_its_own_n():
     from cosim.jobs.checkpoint import training_hash
 
-    assert training_hash(_crossing_at(8)) == training_hash(S.load(CROSSING))
-    assert training_hash(_crossing_at(16)) != training_hash(S.load(CROSSING))
+    # the shipped policies were trained with the reference off at the scenario's N = 16
+    at_16 = S.load(CROSSING, ["world.start.crossing_reference_uavs=null"])
+    assert training_hash(at_16) == training_hash(S.load(CROSSING))
+    assert training_hash(_crossing_at(8)) != training_hash(S.load(CROSSING))
