@@ -22,8 +22,8 @@ runtime, not the number of plant sub-steps. ``--paper-links`` keeps the paper sc
 powers (intervals up to 1 s).
 
 Policy: ``shared`` (default) flies the shipped crossing ISHA_3 policy (one set of networks for
-every UAV, trained at N = 8, rebuilt for each N) on the crossing scenario at that N (its circle
-grows with sqrt(N / 8); destinations antipodal, since 64 jittered ones cannot all be placed
+every UAV, trained at N = 16, rebuilt for each N) on the crossing scenario at that N (its circle
+grows with sqrt(N / 16); destinations antipodal, since 64 jittered ones cannot all be placed
 20 m apart); ``fresh`` flies untrained per-agent ISHA_3 networks on the paper
 scenario (the benchmark's earlier setting). Peak memory: the largest resident set of this
 process and of any node process it started, up to the end of that N's runs.

@@ -1,9 +1,9 @@
-"""Shared policies trained at N = 8 flown at other N: the crossing benchmark's transfer table.
+"""Shared policies trained at N = 16 flown at other N: the crossing benchmark's transfer table.
 
 Each shipped crossing policy (one set of networks for every UAV) flies the same held-out starts
 at N = 4, 8, 16, 32, 64 with perfect and with zero messages (perfect channel, the evaluation's
 0.1 s interval). The geometry grows with N through `world.start.crossing_reference_uavs`: the
-circle radius, its jitter and the horizon scale with sqrt(N / 8), so the density of routes
+circle radius, its jitter and the horizon scale with sqrt(N / 16), so the density of routes
 inside the circle stays that of training. For reference, the two hand-written controllers of
 bench_message_ceiling.py fly each N's starts: straight flights (no avoidance) and full
 knowledge of every position (what a perfect message could carry).
