@@ -11,7 +11,7 @@ Vanilla is listed with why it cannot fly another N (its message holds the other 
 embeddings).
 
     python benchmarks/bench_transfer_across_n.py [--n 4 8 16 32 64] [--episodes 100] \
-        [--methods none mha3 isha3 isha1] [--json OUT.json]
+        [--methods none mha3 isha3 isha1] [--json OUT.json] [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -44,6 +44,8 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=["none", "mha3", "isha3", "isha1"])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", default=None, help="write every summary here")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a dotted scenario key at every N (repeatable)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     path = scn_mod.builtin_path("crossing")
@@ -54,7 +56,7 @@ def main() -> None:
           "| wall (s) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for n in args.n:
-        scn = scn_mod.load(path, [f"world.num_uavs={n}"])
+        scn = scn_mod.load(path, [f"world.num_uavs={n}", *args.set])
         w = scn.world
         geo = f"{w.start.crossing_radius_m:.0f} | {w.horizon_s:.1f}"
         try:
@@ -89,10 +91,12 @@ def main() -> None:
                       f"| {_cell(s, 'arrived_fraction', 3)} | {_cell(s, 'collision_risk', 4)} "
                       f"| {_cell(s, 'travel_time_mean', 2)} | {d} | {wall:.0f} |", flush=True)
                 out["rows"].append({"n": n, "method": method, "messages": abl, **s})
+    vanilla = load_shipped("vanilla", "crossing")
+    other = vanilla.num_uavs // 2
     try:
-        load_shipped("vanilla", "crossing").for_uavs(16)
+        vanilla.for_uavs(other)
     except UserError as err:
-        print(f"\nvanilla at N = 16: {err}")
+        print(f"\nvanilla at N = {other}: {err}")
         out["vanilla"] = str(err)
     if args.json:
         with open(args.json, "w") as fh:
