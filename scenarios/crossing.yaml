@@ -68,7 +68,8 @@ world:
     min_distance_m: 1.0    # [ours] guard of the ^-0.5 singularity
     collision_penalty: 1.0   # [ours] per round and neighbour, ramped from 0 at 40 m to 1 at
                              # contact: flying straight through the others costs about 28 per
-                             # UAV at N = 8 (more at 16), so avoiding pays, and arriving still pays more than hovering
+                             # UAV at N = 8 (more at 16), so avoiding pays, and arriving
+                             # still pays more than hovering
                              # (at 10 with a 30 m ramp, an earlier geometry's SAC learnt to keep
                              # away and never arrive)
     safety_radius_m: 40.0    # [ours] 4 collision radii, 2 s at full speed: the cost starts
@@ -113,8 +114,8 @@ training:                # as the paper scenario unless said
   n_envs: 64             # [ours] as the paper scenario
   batch_size: 64         # [ours] 64 joint transitions are 1024 agent samples for the shared
                          # networks (four times what each per-agent network of the paper
-                         # scenario sees at 256); updates are the cost on a CPU, and a smaller batch
-                         # buys ~4x the updates of 256
+                         # scenario sees at 256); updates are the cost on a CPU, and a
+                         # smaller batch buys ~4x the updates of 256
   buffer_size: 400000    # [ours] as the paper scenario
   gamma: 0.99            # [ours] as the paper scenario
   tau: 0.05              # [ours] as the paper scenario
