@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from cosim import scenario as S
-from cosim.jobs.evaluate import rollout, summary_with_intervals
+from cosim.jobs.evaluate import rollout
+from cosim.plant.metrics import summarize
 from cosim.policy import load_shipped
 
 COMMUNICATING = ("vanilla", "mha3", "isha3", "isha1")
@@ -25,18 +26,20 @@ HURTS = {"vanilla": "zero", "mha3": "frozen", "isha3": "zero", "isha1": "zero"}
 
 @pytest.fixture(scope="module")
 def flights():
-    torch.set_num_threads(1)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the README's numbers were flown with one thread; restored below
     scn = S.load(S.builtin_path("crossing"))
     out = {"none": {"perfect": rollout(scn, load_shipped("none", "crossing"), EPISODES, None)}}
     for method in COMMUNICATING:
         pol = load_shipped(method, "crossing")
         out[method] = {a: rollout(scn, pol, EPISODES, None, messages=a)
                        for a in {"perfect", "zero", HURTS[method]}}
+    torch.set_num_threads(threads)
     return out
 
 
 def _risk(run) -> float:
-    return summary_with_intervals(run)["collision_risk"]
+    return summarize(run)["collision_risk"]
 
 
 @pytest.mark.slow
