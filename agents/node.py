@@ -46,6 +46,9 @@ import numpy as np
 __all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "Drop", "Event", "Send"]
 
 ABLATIONS = ("perfect", "zero", "frozen", "shuffled")
+# a float32 zero for the in-place ReLUs: a Python 0.0 costs a scalar conversion per call
+# (a layer of the actor is three numpy calls; at N = 64 these are 128 calls of it a round)
+_ZERO = np.zeros((), np.float32)
 
 
 @dataclass(frozen=True)
@@ -128,7 +131,9 @@ class ActorWeights:
         """x^n ``(embed_dim,)`` from the observation ``(obs_dim,)``."""
         h = np.asarray(obs, dtype=np.float32)
         for w, b in self.encoder:
-            h = np.maximum(h @ w + b, 0.0)
+            h = h @ w  # a new array: the bias and the ReLU go in place
+            h += b
+            np.maximum(h, _ZERO, out=h)
         return h
 
     def policy_params(self, x: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,9 +141,10 @@ class ActorWeights:
         h = np.concatenate((np.asarray(x, np.float32), np.asarray(m, np.float32).reshape(-1)))
         last = len(self.head) - 1
         for i, (w, b) in enumerate(self.head):
-            h = h @ w + b
+            h = h @ w
+            h += b
             if i < last:
-                h = np.maximum(h, 0.0)
+                np.maximum(h, _ZERO, out=h)
         half = h.shape[0] // 2
         mean, raw = h[:half], h[half:]
         low, high = self.log_std_bounds
