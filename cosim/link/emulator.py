@@ -199,7 +199,7 @@ class LinkEmulator:
                                   [t.max_delay_s for t in transfers], transfers[0].round, self.n,
                                   order_taus=nominal)
         env = self.env
-        events = []
+        last, last_at = None, -math.inf
         for i, (t, slot) in enumerate(zip(transfers, slots, strict=True)):
             t.t_send_s = start
             t.t_start_s = None if slot.start_s is None else start + slot.start_s
@@ -208,10 +208,15 @@ class LinkEmulator:
             t.airtime_s = slot.airtime_s
             if plans is not None:
                 t.packets, t.retransmissions = plans[i].on_air(slot.airtime_s, slot.delivered)
-            ev = env.timeout(slot.start_s + slot.airtime_s if slot.delivered else t.max_delay_s, t)
+            delay = slot.start_s + slot.airtime_s if slot.delivered else t.max_delay_s
+            ev = env.timeout(delay, t)
             ev.callbacks.append(self._end_of_transfer(on_deliver))
-            events.append(ev)
-        env.run(until=env.all_of(events))
+            # the phase ends with the event SimPy processes last: the latest, and of equal
+            # times the last scheduled (SimPy's own sum, so the order is its order). Running
+            # until it spares an all_of condition, whose check ran on every transfer's end.
+            if env.now + delay >= last_at:
+                last, last_at = ev, env.now + delay
+        env.run(until=last)
         return PhaseResult(start, self.now, transfers)
 
     def _end_of_transfer(self, on_deliver):
