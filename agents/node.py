@@ -82,17 +82,35 @@ class Drop:
 
 
 def _layers(mlp, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Agent n's (weight (in, out), bias (out,)) pairs of a StackedMLP, as float32 copies."""
+    """Agent n's (weight (in, out), bias (out,)) pairs of a StackedMLP, as read-only float32
+    copies. With shared parameters every agent gets the same arrays: one copy in a process
+    instead of N (at N = 64 the per-agent copies, 6 MB, fell out of the cache and made each
+    action 15-20 % slower)."""
     out = []
     for layer in mlp.layers:
         weight = getattr(layer, "weight", None)
         if weight is None:
             continue  # an activation
-        k = n if weight.shape[0] > 1 else 0  # shared parameters: one set for every agent
-        w = weight.detach()[k].to("cpu").numpy().astype(np.float32, copy=True)
-        b = layer.bias.detach()[k, 0].to("cpu").numpy().astype(np.float32, copy=True)
-        out.append((np.ascontiguousarray(w), b))
+        if weight.shape[0] > 1:
+            out.append(_copy_out(layer, n))
+            continue
+        # shared parameters: one set for every agent, copied once per version of the
+        # tensors (a tensor's _version counts its in-place changes, so training on and
+        # building nodes again never reads a stale copy)
+        version = (weight._version, layer.bias._version)
+        cached = getattr(layer, "_numpy_shared", None)
+        if cached is None or cached[0] != version:
+            cached = (version, _copy_out(layer, 0))
+            layer._numpy_shared = cached
+        out.append(cached[1])
     return out
+
+
+def _copy_out(layer, k: int) -> tuple[np.ndarray, np.ndarray]:
+    w = np.ascontiguousarray(layer.weight.detach()[k].to("cpu").numpy(), dtype=np.float32).copy()
+    b = layer.bias.detach()[k, 0].to("cpu").numpy().astype(np.float32, copy=True)
+    w.flags.writeable = b.flags.writeable = False  # nodes only read them; some share them
+    return w, b
 
 
 @dataclass
