@@ -84,7 +84,7 @@ class Drop:
 def _layers(mlp, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Agent n's (weight (in, out), bias (out,)) pairs of a StackedMLP, as read-only float32
     copies. With shared parameters every agent gets the same arrays: one copy in a process
-    instead of N (at N = 64 the per-agent copies, 6 MB, fell out of the cache and made each
+    instead of N (at N = 64 the per-agent copies, 11 MB, fell out of the cache and made each
     action 15-20 % slower)."""
     out = []
     for layer in mlp.layers:
