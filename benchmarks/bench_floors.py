@@ -15,6 +15,9 @@ and prints:
   a round cannot be faster than these however the Python around them is written;
 * **zenoh CPU**: 6N crossings x the CPU one crossing costs between two sessions of one
   process (a burst of N: zenoh's own threads included, GIL hand-offs included);
+* a **fan-out** of one frame to each of n in-process nodes that each work W us of Python and
+  answer: how the nodes' work, serialized by the GIL (threads) or the two cores (processes),
+  stretches every crossing the runtime measures;
 * the **bounds** these give against the targets: rounds/s <= 1 / floor (direct);
   zenoh / direct ~ direct / (direct + zenoh CPU) when the crossings do not overlap with the
   rest of the round (an estimate: overlap on a second core can beat it);
@@ -40,6 +43,7 @@ import queue
 import resource
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -53,6 +57,7 @@ from cosim.net.session import (
     declare_publisher,
     open_client,
     open_hub,
+    read_stamp,
     stamp,
     subscribe,
     wait_matching,
@@ -130,6 +135,57 @@ def zenoh_us(n: int, repeats: int) -> tuple[float, float]:
         return 1e6 * statistics.median(cpu), alone
     finally:
         cli.close()
+        hub.close()
+
+
+def fan_out_us(n: int, work_us: float, exchanges: int = 800) -> tuple[float, float]:
+    """(wall of one exchange, median node -> hub crossing): the hub puts one frame to each of
+    n client sessions, each served by its own thread that works ``work_us`` of Python (as a
+    node decodes, computes and encodes) and answers; the hub waits for the n answers. This is
+    a round's obs -> uplink exchange with in-process nodes, without the runtime."""
+    hub = open_hub()
+    clients, threads = [], []
+    try:
+        answers: queue.SimpleQueue = queue.SimpleQueue()
+        subscribe(hub.session, "fan/up/*", answers)
+        downs = []
+        for i in range(n):
+            cli = open_client(hub)
+            clients.append(cli)
+            box: queue.SimpleQueue = queue.SimpleQueue()
+            subscribe(cli, f"fan/down/{i}", box)
+            up = declare_publisher(cli, f"fan/up/{i}")
+            down = declare_publisher(hub.session, f"fan/down/{i}")
+            for pub in (up, down):
+                if not wait_matching(pub, 10.0):
+                    raise RuntimeError("the benchmark's publisher found no subscriber")
+            downs.append(down)
+
+            def serve(box=box, up=up):
+                while box.get().payload != b"stop":
+                    t = time.perf_counter()
+                    while time.perf_counter() - t < work_us * 1e-6:
+                        pass  # holds the GIL, as a node's Python does
+                    up.put(bytes(293), attachment=stamp())
+            threads.append(threading.Thread(target=serve, daemon=True))
+            threads[-1].start()
+        hops = []
+        t0 = time.perf_counter()
+        for _ in range(exchanges):
+            for down in downs:
+                down.put(bytes(293))
+            for _ in range(n):
+                item = answers.get()
+                hops.append(time.perf_counter() - read_stamp(item.attachment)[0])
+        wall = (time.perf_counter() - t0) / exchanges
+        for down in downs:
+            down.put(b"stop")
+        for th in threads:
+            th.join(5.0)
+        return 1e6 * wall, 1e6 * statistics.median(hops)
+    finally:
+        for cli in clients:
+            cli.close()
         hub.close()
 
 
@@ -233,6 +289,15 @@ def main() -> None:
         print(f"| {n} | {1e6 / d:.0f} | {1e6 / floor:.0f} | {d / (d + zenoh):.2f} | "
               f"{0.1e6 * cores / (d + zenoh):.1f} | {0.1e6 * cores / (floor + zenoh):.1f} | "
               f"{6 * z_alone:.0f} us |")
+    print("\nWhy a crossing inside the runtime takes longer than alone: n in-process nodes "
+          "answering one frame each, each working W us of Python (fan_out_us)\n")
+    print("| nodes | W [us] | exchange (n frames out, n answers) [us] | node -> hub crossing, "
+          "median [us] |")
+    print("|---:|---:|---:|---:|")
+    for n in (1, 4):
+        for work in (0.0, 100.0):
+            wall, hop = fan_out_us(n, work)
+            print(f"| {n} | {work:.0f} | {wall:.0f} | {hop:.0f} |")
     print(f"\nTargets (issue): N = 4 >= {TARGETS['rounds_per_s_n4']} rounds/s traced; zenoh >= "
           f"{TARGETS['zenoh_vs_direct']} x direct; N = 64 RTF >= {TARGETS['rtf_n64']} traced.")
 
