@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,15 +95,16 @@ def _layers(mlp, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
         if weight.shape[0] > 1:
             out.append(_copy_out(layer, n))
             continue
-        # shared parameters: one set for every agent, copied once per version of the
-        # tensors (a tensor's _version counts its in-place changes, so training on and
-        # building nodes again never reads a stale copy)
-        version = (weight._version, layer.bias._version)
+        # shared parameters: one set for every agent, copied once per tensor and version
+        # (_version counts a tensor's in-place changes; the weak references tell a replaced
+        # or deep-copied parameter from the one copied), so no node reads a stale copy
+        key = (weight._version, layer.bias._version)
         cached = getattr(layer, "_numpy_shared", None)
-        if cached is None or cached[0] != version:
-            cached = (version, _copy_out(layer, 0))
+        if (cached is None or cached[0]() is not weight or cached[1]() is not layer.bias
+                or cached[2] != key):
+            cached = (weakref.ref(weight), weakref.ref(layer.bias), key, _copy_out(layer, 0))
             layer._numpy_shared = cached
-        out.append(cached[1])
+        out.append(cached[3])
     return out
 
 

@@ -138,6 +138,35 @@ def test_agent_reset_and_shutdown():
     assert not node.stopped and node.handle(ev("shutdown", 0)) == [] and node.stopped
 
 
+def test_shared_parameters_give_every_agent_one_read_only_copy_never_a_stale_one():
+    import copy
+
+    from cosim.policy import Policy
+
+    policy = Policy.fresh("isha1", 6, seed=0, share_parameters=True)
+    a, b = (ActorWeights.from_agents(policy.agents, n) for n in (0, 5))
+    pairs = zip(a.head + a.encoder, b.head + b.encoder, strict=True)
+    assert all(wa is wb and ba is bb for (wa, ba), (wb, bb) in pairs)
+    assert not a.head[0][0].flags.writeable  # shared between nodes: nobody may write it
+    obs, m = np.ones(a.obs_dim, np.float32), np.ones(a.msg_dim, np.float32)
+    before = a.act(a.embed(obs), m)
+    layer = policy.agents.policy.head.layers[0]
+    with torch.no_grad():
+        layer.weight.mul_(3.0)  # trained on in place
+    c = ActorWeights.from_agents(policy.agents, 0)
+    np.testing.assert_array_equal(c.head[0][0], 3.0 * a.head[0][0])
+    assert not np.array_equal(c.act(c.embed(obs), m), before)
+    twin = copy.deepcopy(policy.agents)  # a copy's tensors start their version count anew
+    with torch.no_grad():
+        twin.policy.head.layers[0].weight.copy_(twin.policy.head.layers[0].weight * 2.0)
+    np.testing.assert_array_equal(ActorWeights.from_agents(twin, 0).head[0][0],
+                                  2.0 * c.head[0][0])
+    # per-agent parameters stay each agent's own
+    own = Policy.fresh("isha1", 3, seed=0)
+    x, y = (ActorWeights.from_agents(own.agents, n) for n in (0, 1))
+    assert not np.array_equal(x.head[0][0], y.head[0][0])
+
+
 def test_stochastic_agents_draw_from_their_own_seed():
     a, b = _agent(deterministic=False, seed=5), _agent(deterministic=False, seed=5)
     for node in (a, b):
