@@ -99,6 +99,14 @@ def codec_us(repeats: int) -> tuple[float, float]:
                                                           repeats)
 
 
+def _matched_publisher(session, key: str):
+    """A publisher on ``key`` once a subscriber matches it (a put before that reaches nobody)."""
+    pub = declare_publisher(session, key)
+    if not wait_matching(pub, 10.0):
+        raise RuntimeError(f"the benchmark's publisher on {key} found no subscriber")
+    return pub
+
+
 def zenoh_us(n: int, repeats: int) -> tuple[float, float]:
     """(CPU per crossing in a burst of n, wall of one crossing alone) between a client
     session and the hub session of this process, 293-byte frames with the transit stamp."""
@@ -107,9 +115,7 @@ def zenoh_us(n: int, repeats: int) -> tuple[float, float]:
     try:
         q: queue.SimpleQueue = queue.SimpleQueue()
         sub = subscribe(hub.session, "floors/**", q)
-        pub = declare_publisher(cli, "floors/x")
-        if not wait_matching(pub, 10.0):
-            raise RuntimeError("the benchmark's publisher found no subscriber")
+        pub = _matched_publisher(cli, "floors/x")
         payload = bytes(293)
 
         def burst():
@@ -154,12 +160,8 @@ def fan_out_us(n: int, work_us: float, exchanges: int = 800) -> tuple[float, flo
             clients.append(cli)
             box: queue.SimpleQueue = queue.SimpleQueue()
             subscribe(cli, f"fan/down/{i}", box)
-            up = declare_publisher(cli, f"fan/up/{i}")
-            down = declare_publisher(hub.session, f"fan/down/{i}")
-            for pub in (up, down):
-                if not wait_matching(pub, 10.0):
-                    raise RuntimeError("the benchmark's publisher found no subscriber")
-            downs.append(down)
+            up = _matched_publisher(cli, f"fan/up/{i}")
+            downs.append(_matched_publisher(hub.session, f"fan/down/{i}"))
 
             def serve(box=box, up=up):
                 while box.get().payload != b"stop":
@@ -189,10 +191,9 @@ def fan_out_us(n: int, work_us: float, exchanges: int = 800) -> tuple[float, flo
         hub.close()
 
 
-def units_us(n: int, repeats: int) -> dict[str, float]:
-    """Plant step, helper forward, one actor (embed + act), at n UAVs."""
-    scn = _scenario(n, False, "crossing")
-    policy = load_shipped("isha3", "crossing").for_uavs(n)
+def units_us(scn, policy, repeats: int) -> dict[str, float]:
+    """Plant step, helper forward, one actor (embed + act), at the scenario's N."""
+    n = scn.world.num_uavs
     with torch.inference_mode():
         world = World(scn.world, n_envs=1)
         world.reset(torch.Generator().manual_seed(0))
@@ -223,11 +224,9 @@ def units_us(n: int, repeats: int) -> dict[str, float]:
             "actor": _per_call_us(lambda: actor.act(actor.embed(obs), m), 500, repeats)}
 
 
-def direct_round_us(n: int, rounds: int, trace_dir: str) -> dict[bool, float]:
+def direct_round_us(scn, policy, rounds: int, trace_dir: str) -> dict[bool, float]:
     """Wall microseconds per round of the direct transport, tracing on and off."""
-    rt = Runtime(_scenario(n, False, "crossing"),
-                 load_shipped("isha3", "crossing").for_uavs(n),
-                 options=RuntimeOptions(transport="direct"))
+    rt = Runtime(scn, policy, options=RuntimeOptions(transport="direct"))
     try:
         rt.start()
         rt.run_episode(0, max_rounds=3)
@@ -256,9 +255,11 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(s) for s in args.sizes.split(",")):
-            u = units_us(n, args.repeats)
+            scn = _scenario(n, False, "crossing")
+            policy = load_shipped("isha3", "crossing").for_uavs(n)
+            u = units_us(scn, policy, args.repeats)
             z_cpu, z_alone = zenoh_us(n, args.repeats)
-            direct = direct_round_us(n, args.rounds, tmp)
+            direct = direct_round_us(scn, policy, args.rounds, tmp)
             rows.append((n, u, z_cpu, z_alone, direct))
     print(f"# bench_floors  ({platform.processor() or platform.machine()}, {cores} cores, "
           f"1 torch thread, python {platform.python_version()}; policy: shipped crossing "
