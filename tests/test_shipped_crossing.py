@@ -28,13 +28,16 @@ HURTS = {"vanilla": "zero", "mha3": "frozen", "isha3": "zero", "isha1": "zero"}
 def flights():
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the README's numbers were flown with one thread; restored below
-    scn = S.load(S.builtin_path("crossing"))
-    out = {"none": {"perfect": rollout(scn, load_shipped("none", "crossing"), EPISODES, None)}}
-    for method in COMMUNICATING:
-        pol = load_shipped(method, "crossing")
-        out[method] = {a: rollout(scn, pol, EPISODES, None, messages=a)
-                       for a in {"perfect", "zero", HURTS[method]}}
-    torch.set_num_threads(threads)
+    try:
+        scn = S.load(S.builtin_path("crossing"))
+        out = {"none": {"perfect": rollout(scn, load_shipped("none", "crossing"), EPISODES,
+                                           None)}}
+        for method in COMMUNICATING:
+            pol = load_shipped(method, "crossing")
+            out[method] = {a: rollout(scn, pol, EPISODES, None, messages=a)
+                           for a in {"perfect", "zero", HURTS[method]}}
+    finally:  # also when a flight fails: later tests must not inherit one thread
+        torch.set_num_threads(threads)
     return out
 
 
