@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "Drop", "Event", "Send"]
+__all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "Drop", "Event", "Send", "StackedActor"]
 
 ABLATIONS = ("perfect", "zero", "frozen", "shuffled")
 # a float32 zero for the in-place ReLUs: a Python 0.0 costs a scalar conversion per call
@@ -181,6 +181,48 @@ class ActorWeights:
                 raise ValueError("a stochastic action needs a numpy Generator")
             pre = mean + np.exp(log_std) * rng.standard_normal(mean.shape).astype(np.float32)
         return np.tanh(pre).astype(np.float32)
+
+
+class StackedActor:
+    """Every agent's actor at once, in the agent node's arithmetic: the same float32 numpy
+    operations as :class:`ActorWeights` on each UAV's row (a stacked ``matmul`` of row
+    vectors gives what each node's vector product gives, bit for bit), so a batched round
+    that uses it acts exactly as the nodes do. Inputs ``(E, N, in)``."""
+
+    def __init__(self, agents):
+        def stack(mlp):
+            out = []
+            for layer in mlp.layers:
+                weight = getattr(layer, "weight", None)
+                if weight is not None:  # (S, in, out) and (S, out): S = N, or 1 if shared
+                    out.append((weight.detach().cpu().numpy().astype(np.float32),
+                                layer.bias.detach().cpu().numpy()[:, 0].astype(np.float32)))
+            return out
+
+        self.encoder = stack(agents.policy.encoder)
+        self.head = stack(agents.policy.head)
+
+    @staticmethod
+    def _layer(h: np.ndarray, w: np.ndarray, b: np.ndarray, relu: bool) -> np.ndarray:
+        out = np.matmul(h[..., None, :], w)[..., 0, :]
+        out += b
+        if relu:
+            np.maximum(out, _ZERO, out=out)
+        return out
+
+    def embed(self, obs: np.ndarray) -> np.ndarray:
+        h = np.asarray(obs, dtype=np.float32)
+        for w, b in self.encoder:
+            h = self._layer(h, w, b, True)
+        return h
+
+    def act(self, x: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """The deterministic action tanh(mean) ``(E, N, ACT_DIM)``."""
+        h = np.concatenate((np.asarray(x, np.float32), np.asarray(m, np.float32)), axis=-1)
+        last = len(self.head) - 1
+        for i, (w, b) in enumerate(self.head):
+            h = self._layer(h, w, b, i < last)
+        return np.tanh(h[..., : h.shape[-1] // 2]).astype(np.float32)
 
 
 class AgentNode:

@@ -180,14 +180,67 @@ def initial_wind(
 
 
 def wind_substep(
-    cfg: WindConfig, w: torch.Tensor, h: float, generator: GeneratorLike
+    cfg: WindConfig, w: torch.Tensor, h: float | torch.Tensor, generator: GeneratorLike,
+    draw_on: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(wind state, displacement)`` after a sub-step ``h`` from the state ``w`` (shape of the
     positions), for a wind that :func:`wind_draws`. The ``gaussian`` state is the sub-step's
-    mean wind velocity."""
+    mean wind velocity.
+
+    ``h`` may be one sub-step length per environment (``(E,)`` float64): the coefficients are
+    then computed per environment with the same float64 operations as for a number. With one
+    generator per environment, ``draw_on`` ``(E,)`` says which environments draw (those that
+    have this sub-step: an environment alone would not draw past its last one); the others
+    get zero noise."""
+    if not isinstance(h, torch.Tensor):
+        if cfg.model == "gaussian":
+            disp = gaussian_wind_displacement(
+                w.shape, h, cfg.std_mps, generator, dtype=w.dtype, device=w.device
+            )
+            return disp / h, disp
+        return ou_step(w, h, cfg.tau_s, cfg.std_mps, generator)
+
+    def normal() -> torch.Tensor:
+        return _normal_on(w, generator, draw_on)
+
+    col = h[:, None, None]
     if cfg.model == "gaussian":
-        disp = gaussian_wind_displacement(
-            w.shape, h, cfg.std_mps, generator, dtype=w.dtype, device=w.device
-        )
-        return disp / h, disp
-    return ou_step(w, h, cfg.tau_s, cfg.std_mps, generator)
+        scale = (cfg.std_mps * torch.sqrt(h * GAUSSIAN_WIND_REF_S)).to(w.dtype)
+        disp = normal() * scale[:, None, None]
+        return disp / col.to(w.dtype), disp
+    c = _ou_coefficients_per_env(h, cfg.tau_s, cfg.std_mps, w.dtype)
+    noise_w = normal() * c["s_w"]
+    xi2 = normal()
+    w1 = w * c["decay"] + noise_w
+    disp = w * c["gain"] + noise_w * c["x_on_w"] + xi2 * c["s_x"]
+    return w1, disp
+
+
+def _normal_on(w: torch.Tensor, generator: GeneratorLike,
+               draw_on: torch.Tensor | None) -> torch.Tensor:
+    """Standard normals shaped like ``w``; with one generator per environment, drawn only by
+    the environments ``draw_on`` (zeros for the others)."""
+    if isinstance(generator, torch.Generator) or draw_on is None:
+        return standard_normal(w.shape, generator, dtype=w.dtype, device=w.device)
+    out = torch.zeros_like(w)
+    idx = draw_on.nonzero().flatten().tolist()
+    if idx:
+        out[idx] = standard_normal((len(idx), *w.shape[1:]), [generator[i] for i in idx],
+                                   dtype=w.dtype, device=w.device)
+    return out
+
+
+def _ou_coefficients_per_env(h: torch.Tensor, tau_s: float, std_mps: float,
+                             dtype: torch.dtype) -> dict[str, torch.Tensor]:
+    """:func:`ou_coefficients` for ``(E,)`` sub-step lengths, as ``(E, 1, 1)`` tensors of
+    ``dtype`` (the float64 arithmetic of the scalar version, element by element)."""
+    import numpy as np
+
+    hh = h.detach().cpu().numpy().astype(float)
+    coeffs = [ou_coefficients(float(x), tau_s, std_mps) for x in np.unique(hh)]
+    table = {float(x): c for x, c in zip(np.unique(hh), coeffs, strict=True)}
+    out = {}
+    for name in OUCoefficients._fields:
+        vals = np.array([getattr(table[float(x)], name) for x in hh])
+        out[name] = torch.as_tensor(vals, dtype=torch.float64).to(dtype)[:, None, None]
+    return out

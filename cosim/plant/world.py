@@ -48,6 +48,7 @@ import torch
 
 from agents.spaces import ACT_DIM
 from cosim.plant.contacts import Contacts
+from cosim.plant.intervals import Substeps, substeps
 from cosim.plant.kinematics import action_to_accel, enter_disc, integrate_substep, norm2
 from cosim.plant.metrics import EpisodeMetrics, episode_metrics, summarize
 from cosim.plant.reward import reward_terms
@@ -236,34 +237,36 @@ class World:
         ``collision_onsets`` (E, over the step's sub-steps), ``wind_mps`` (E, N, 2: OU state,
         or the last sub-step's mean wind velocity for ``gaussian``), ``n_substeps`` (int),
         ``substep_s`` (float, the sub-step length used).
+
+        ``dt_s`` may also be one interval per environment (``(E,)``, a tensor or a sequence:
+        the batched control round with the radio, whose intervals emerge per environment);
+        each environment then integrates exactly as it would alone with its own float
+        interval (its own number of sub-steps, its own wind draws from a per-environment
+        generator), and ``n_substeps`` and ``substep_s`` are ``(E,)`` tensors.
         """
         if not self._was_reset:
             raise RuntimeError("call reset() before step()")
-        dt = float(dt_s)
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ValueError(f"dt_s must be a positive finite number, got {dt_s!r}")
+        sub = substeps(dt_s, self.cfg.substep_s, self.n_envs, self.device)
         a = self._action_tensor(action)
         acc = action_to_accel(a, self.cfg.max_accel_mps2)
-        switch = self._switch_times(switch_s, dt)
+        switch = self._switch_times(switch_s, sub.dt)
         acc_old = None if switch is None else action_to_accel(self.action, self.cfg.max_accel_mps2)
         gen = resolve_generator(generator, self._generator, self.n_envs, wind_draws(self.cfg.wind))
 
-        n_sub = self.n_substeps(dt)
-        h = dt / n_sub
         live = ~self.done
         rewarded = live[:, None] & ~self.arrived
         t0 = self.time_s
         d_before = (norm2(self.position - self.destination)
                     if self.cfg.reward.progress_weight > 0 else None)
-        just_arrived, steps_on, onsets = self._integrate(n_sub, h, live, acc, acc_old, switch, gen)
-        timeout = self._advance_clock(live, t0, steps_on, h)
+        just_arrived, steps_on, onsets = self._integrate(sub, live, acc, acc_old, switch, gen)
+        timeout = self._advance_clock(live, t0, steps_on, sub.h)
         self.action = torch.where(live[:, None, None], a, self.action)
-        last_on = live & (t0 + (n_sub - 1) * h < self.cfg.horizon_s - TIME_EPS_S)
+        last_on = live & (t0 + (sub.count - 1) * sub.h < self.cfg.horizon_s - TIME_EPS_S)
         end = self._end_of_step(live, rewarded, last_on, d_before)
         onsets += end.onsets
         self._metrics.count_round(live)
         return self.observe(), end.reward, self._step_info(
-            end, just_arrived, timeout, onsets, n_sub, h)
+            end, just_arrived, timeout, onsets, sub.count, sub.h)
 
     def _action_tensor(self, action: Any) -> torch.Tensor:
         # the plant is not differentiable: an action straight from a network is taken as data
@@ -273,7 +276,7 @@ class World:
             raise ValueError(f"action must have shape {shape}, got {tuple(a.shape)}")
         return a
 
-    def _switch_times(self, switch_s: Any, dt: float) -> torch.Tensor | None:
+    def _switch_times(self, switch_s: Any, dt: float | torch.Tensor) -> torch.Tensor | None:
         """``(E, N)`` switching offsets in ``[0, dt]``, or None when every UAV switches at the
         start (the fast path: one acceleration for the whole interval)."""
         if switch_s is None:
@@ -284,11 +287,12 @@ class World:
                              f"got {tuple(sw.shape)}")
         if not bool(torch.isfinite(sw).all()):
             raise ValueError("switch_s contains NaN or inf")
-        sw = sw.clamp(0.0, dt)
+        sw = sw.clamp(0.0, dt) if isinstance(dt, float) else torch.minimum(
+            sw.clamp(min=0.0), dt[:, None])
         return sw if bool((sw > 0).any()) else None
 
     def _integrate(
-        self, n_sub: int, h: float, live: torch.Tensor, acc: torch.Tensor,
+        self, sub: Substeps, live: torch.Tensor, acc: torch.Tensor,
         acc_old: torch.Tensor | None, switch: torch.Tensor | None, gen: Any,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The step's sub-steps, each followed by a metrics sample (the last one is sampled by
@@ -299,18 +303,23 @@ class World:
         steps_on = torch.zeros(self.n_envs, dtype=torch.float64, device=self.device)
         horizon = self.cfg.horizon_s - TIME_EPS_S
         onsets = torch.zeros(self.n_envs, dtype=torch.int64, device=self.device)
-        for i in range(n_sub):
-            env_on = live & (t0 + i * h < horizon)
-            just_arrived |= self._substep(i, h, env_on, acc, acc_old, switch, gen)
+        for i in range(sub.n):
+            env_on = live & (t0 + i * sub.h < horizon)
+            in_step = sub.on(i)  # per-environment intervals: the environments still stepping
+            if in_step is not None:
+                env_on = env_on & in_step
+            just_arrived |= self._substep(i, sub, env_on, acc, acc_old, switch, gen, in_step)
             steps_on = steps_on + env_on.to(torch.float64)
-            if i + 1 < n_sub:
-                active_i = env_on[:, None] & ~self.arrived
+            if i + 1 < sub.n:
+                sampled = env_on if in_step is None else env_on & sub.on(i + 1)
+                active_i = sampled[:, None] & ~self.arrived
                 d_i = self._contacts.masked_distances(self.position, active_i)
-                onsets += self._contacts.sample(d_i, env_on, active_i, self._metrics)[2]
+                onsets += self._contacts.sample(d_i, sampled, active_i, self._metrics)[2]
         return just_arrived, steps_on, onsets
 
     def _advance_clock(
-        self, live: torch.Tensor, t0: torch.Tensor, steps_on: torch.Tensor, h: float
+        self, live: torch.Tensor, t0: torch.Tensor, steps_on: torch.Tensor,
+        h: float | torch.Tensor,
     ) -> torch.Tensor:
         """Move the live environments' clocks (clamped to the horizon) and end the episodes
         that are over; returns the environments at the horizon (E,)."""
@@ -321,25 +330,32 @@ class World:
         return timeout
 
     def _substep(
-        self, i: int, h: float, env_on: torch.Tensor, acc: torch.Tensor,
+        self, i: int, sub: Substeps, env_on: torch.Tensor, acc: torch.Tensor,
         acc_old: torch.Tensor | None, switch: torch.Tensor | None, gen: Any,
+        in_step: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Integrate sub-step ``i`` (kinematics, wind, arrival) in place; returns the UAVs that
         arrived in it. A UAV whose switch falls inside the sub-step integrates its old action
-        up to the switch and the new one after it (exact piecewise-constant acceleration)."""
+        up to the switch and the new one after it (exact piecewise-constant acceleration).
+        ``in_step``: with per-environment intervals, the environments that have a sub-step
+        ``i`` (only they draw wind from a per-environment generator)."""
         v_max = self.cfg.max_speed_mps
         p, v, w = self.position, self.velocity, self.wind_mps
         moving = env_on[:, None] & ~self.arrived
+        h, h_t = sub.state_h(self.dtype), sub.time_h()
         if switch is None:
             p1, v1 = integrate_substep(p, v, acc, h, v_max)
         else:
-            f = ((switch - i * h) / h).clamp(0.0, 1.0).to(self.dtype)[..., None]
+            f = ((switch - i * h_t) / h_t).clamp(0.0, 1.0).to(self.dtype)[..., None]
             pm, vm = integrate_substep(p, v, acc_old, f * h, v_max)
             p1, v1 = integrate_substep(pm, vm, acc, (1.0 - f) * h, v_max)
         if wind_draws(self.cfg.wind):
-            w, disp = wind_substep(self.cfg.wind, w, h, gen)
+            w_new, disp = wind_substep(self.cfg.wind, w, sub.h, gen, in_step)
+            if in_step is not None:  # an environment past its last sub-step keeps its wind
+                w_new = torch.where(in_step[:, None, None], w_new, w)
+            w = w_new
             p1 = p1 + disp
-        p1, v1, newly = self._land(i, h, moving, p, v, p1, v1)
+        p1, v1, newly = self._land(i, h_t, moving, p, v, p1, v1)
         m3 = moving[..., None]
         self.position = torch.where(m3, p1, p)
         self.velocity = torch.where(m3, v1, v)
@@ -347,7 +363,7 @@ class World:
         return newly
 
     def _land(
-        self, i: int, h: float, moving: torch.Tensor, p: torch.Tensor, v: torch.Tensor,
+        self, i: int, h: float | torch.Tensor, moving: torch.Tensor, p: torch.Tensor, v: torch.Tensor,
         p1: torch.Tensor, v1: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Arrivals of the ``moving`` UAVs in sub-step ``i`` (:func:`enter_disc`) and their
@@ -380,7 +396,7 @@ class World:
 
     def _step_info(
         self, end: _EndOfStep, just_arrived: torch.Tensor, timeout: torch.Tensor,
-        onsets: torch.Tensor, n_sub: int, h: float,
+        onsets: torch.Tensor, n_sub: int | torch.Tensor, h: float | torch.Tensor,
     ) -> dict[str, Any]:
         """The ``info`` of :meth:`step`."""
         return {

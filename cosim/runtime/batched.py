@@ -1,0 +1,320 @@
+"""The control round with the radio, batched: E environments x N UAVs per call, no nodes, no
+bytes, no event queue.
+
+One :meth:`BatchedRound.step` is one round of DESIGN.md's timing model for every live
+environment at once, as :mod:`cosim.runtime.round` runs it for one episode over the nodes:
+
+1. each flying UAV observes its own state and embeds it with the policy's actor encoder;
+2. its uplink of ``embed_dim`` floats is timed from its bits and its rate at the uplink power
+   (:class:`cosim.link.batched.BatchedLink`: the emulator's closed form), delivered within
+   the cap or aborted there; the UL phase ends with the last of them;
+3. the helper holds the latest delivered embedding of every UAV (zeros before the first) and
+   computes every flying UAV's message from what it holds, with the flying mask (landed UAVs
+   are silent), in one batched call of the policy's message module; ``control.compute:
+   fixed`` puts ``compute_helper_s`` on the clock before the downlinks go on air;
+4. each downlink is timed the same way at the base-station power; a UAV whose downlink was
+   delivered holds the new message, the others keep the one they hold (zeros before the
+   first); the head reads it as ``message.ablation`` says (perfect, zero, frozen);
+5. every flying UAV acts on its embedding and its held message; its action takes effect at
+   its DL delivery (the DL phase end when aborted), plus ``compute_agent_s`` with
+   ``control.compute: fixed``; until then it holds its previous action;
+6. the plant integrates Delta = max(T_min, UL + helper compute + DL phase, the last switch)
+   per environment (:meth:`cosim.plant.world.World.step` with one interval per environment).
+
+Without a radio (``none``) steps 2-4 do nothing and the UAVs act on their own state at once.
+
+It is the co-simulation's round: for a deterministic channel ``cosim run --engine batched``
+reproduces ``cosim run --transport direct`` transfer by transfer
+(``tests/test_batched_round.py``); for random channels they agree in distribution.
+
+For training (:attr:`track_sources`) it also keeps, per UAV, what the message it holds was
+computed from: the observations behind the embeddings the helper held when it computed it,
+which of them it held at all, and the flying mask of that round. The learner recomputes the
+message from these with the current networks, so its gradients reach the helper and the
+encoders through the message the agent really acted on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from cosim.errors import UserError
+from cosim.link.batched import BatchedLink, Phase, unsupported
+from cosim.net import wire
+from agents.node import StackedActor
+from cosim.plant.world import World
+from helper.method import Method
+
+__all__ = ["BatchedRound", "RoundOut", "refusal"]
+
+ENGINE_ABLATIONS = ("perfect", "zero", "frozen")
+
+
+def refusal(scenario, ablation: str | None = None) -> UserError | None:
+    """The :class:`UserError` naming the first setting of ``scenario`` the batched round does
+    not support (None: it supports them all)."""
+    problem = unsupported(scenario.radio)
+    if problem is not None:
+        key, value, why = problem
+        return UserError(key, why, value)
+    if scenario.control.compute == "measured":
+        return UserError("control.compute", "the batched round has no nodes whose wall time "
+                         "it could measure (use none or fixed)", "measured")
+    if scenario.message.dtype != "float32":
+        return UserError("message.dtype", "the batched round sends float32 messages "
+                         "(quantized messages are not implemented there yet)",
+                         scenario.message.dtype)
+    ablation = scenario.message.ablation if ablation is None else ablation
+    if ablation not in ENGINE_ABLATIONS:
+        return UserError("message.ablation", f"the batched round applies "
+                         f"{', '.join(ENGINE_ABLATIONS)} (shuffled readdresses frames: use the "
+                         "co-simulation)", ablation)
+    return None
+
+
+@dataclass
+class RoundOut:
+    """What one :meth:`BatchedRound.step` did, per environment ``(E,)`` and UAV ``(E, N)``."""
+
+    obs: torch.Tensor  # (E, N, obs_dim): what the UAVs observed at t_k
+    action: torch.Tensor  # (E, N, 2): the actions chosen this round (0 for UAVs not flying)
+    next_obs: torch.Tensor
+    reward: torch.Tensor
+    info: dict
+    live: torch.Tensor  # (E,) bool: the environment flew this round
+    flying: torch.Tensor  # (E, N) bool: the UAVs that took part
+    interval_s: np.ndarray  # (E,)
+    t_k: np.ndarray  # (E,)
+    ul: Phase | None
+    dl: Phase | None
+    switch_s: np.ndarray  # (E, N)
+
+
+class BatchedRound:
+    """E environments of ``scenario`` flown by ``policy`` (a :class:`cosim.policy.Policy`
+    for the scenario's N) through the batched round.
+
+    ``deterministic``: the mode of each actor's Gaussian (evaluation, ``cosim run``); else
+    sampled from ``generator`` in :meth:`step`. ``exact``: compute the networks in the nodes'
+    own arithmetic (the actor as the agent node's float32 numpy, the helper's module one
+    environment at a time, as the helper node calls it), so that the round reproduces the
+    co-simulation bit for bit; float32 results of a matrix product depend on the batch's
+    shape in both numpy and torch (last bits), and an episode amplifies them. Without it the
+    networks run as one batch (training; the results agree to float32 rounding). ``record``: keep every round's phases for
+    :meth:`records` (``cosim run --engine batched``). ``track_sources``: keep what each held
+    message was computed from (training). ``channel_rng``: the random channels' draws.
+    The link budgets :attr:`ul_power_dbm` and :attr:`dl_power_dbm` (E,) start at the
+    scenario's and may be set per environment (training's distribution over budgets).
+    """
+
+    def __init__(self, scenario, policy, n_envs: int, *, deterministic: bool = True,
+                 exact: bool = False, ablation: str | None = None, record: bool = False,
+                 track_sources: bool = False, channel_rng: np.random.Generator | None = None):
+        problem = refusal(scenario, ablation)
+        if problem is not None:
+            raise problem
+        self.scn = scenario
+        self.ablation = scenario.message.ablation if ablation is None else ablation
+        self.E, self.N = int(n_envs), int(scenario.world.num_uavs)
+        self.policy = policy
+        self.agents, self.helper = policy.agents, policy.helper
+        self.deterministic = bool(deterministic)
+        if exact and not deterministic:
+            raise ValueError("exact=True reproduces the nodes' deterministic actions only")
+        self._exact_actor = StackedActor(self.agents) if exact else None
+        self.world = World(scenario.world, n_envs=self.E)
+        radio = scenario.radio
+        self.link = BatchedLink(radio, scenario.world.altitude_m, self.E, self.N, channel_rng)
+        self.radio = self.agents.msg_dim > 0
+        d, md = self.agents.embed_dim, self.agents.msg_dim
+        shape = Method.parse(policy.method).message_shape(self.N, md, d)
+        self.ul_bits = self._timed(d * 32, wire.header_size(1))
+        self.dl_bits = self._timed(math.prod(shape) * 32, wire.header_size(len(shape)))
+        self.ul_power_dbm = np.full(self.E, float(radio.uplink.power_dbm))
+        self.dl_power_dbm = np.full(self.E, float(radio.downlink.power_dbm))
+        c = scenario.control
+        self.t_min = float(c.min_interval_s)
+        self.compute = c.compute
+        self.helper_s = float(c.compute_helper_s) if c.compute == "fixed" else 0.0
+        self.agent_s = float(c.compute_agent_s) if c.compute == "fixed" else 0.0
+        self.record = bool(record)
+        self.track_sources = bool(track_sources)
+        E, N, obs_dim = self.E, self.N, scenario.world.obs_dim
+        self.x_held = torch.zeros(E, N, d)  # the helper's copy of each UAV's embedding
+        self.m_held = torch.zeros(E, N, md)  # each agent's latest message
+        self.m_first = torch.zeros(E, N, md)  # the episode's first one (frozen ablation)
+        self.action = torch.zeros(E, N, 2)  # each UAV's latest action (held)
+        self.has_first = torch.zeros(E, N, dtype=torch.bool)  # m_first is a real one
+        if self.track_sources:
+            self.src_obs = torch.zeros(E, N, obs_dim)  # the observation behind x_held
+            self.src_have = torch.zeros(E, N, dtype=torch.bool)  # x_held is a real one
+            self.msg_src_obs = torch.zeros(E, N, N, obs_dim)  # per receiver: src_obs then
+            self.msg_src_have = torch.zeros(E, N, N, dtype=torch.bool)
+            self.msg_src_fly = torch.zeros(E, N, N, dtype=torch.bool)  # flying mask then
+            self.msg_has = torch.zeros(E, N, dtype=torch.bool)  # holds a message at all
+        self._zero_books(np.ones(E, dtype=bool))
+
+    def _timed(self, payload_bits: int, header_bytes: int) -> int:
+        if self.scn.radio.timed_bits == "payload+header":
+            return payload_bits + 8 * header_bytes
+        return payload_bits
+
+    def _zero_books(self, envs: np.ndarray) -> None:
+        if not hasattr(self, "rounds"):
+            self.rounds = np.zeros(self.E, dtype=np.int64)
+            self.stale_ul = np.zeros(self.E, dtype=np.int64)
+            self.stale_dl = np.zeros(self.E, dtype=np.int64)
+            self.flying_rounds = np.zeros(self.E, dtype=np.int64)
+            self.interval_sum = np.zeros(self.E)
+            self.phases: list = []
+        for a in (self.rounds, self.stale_ul, self.stale_dl, self.flying_rounds,
+                  self.interval_sum):
+            a[envs] = 0
+
+    # ------------------------------------------------------------------ episodes
+    def reset(self, generator, env_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """New episodes in every environment (or those of ``env_mask``): the world's
+        :meth:`~cosim.plant.world.World.reset` with ``generator`` (one, or one per
+        environment), clocks at 0, nothing held. Returns the observations."""
+        obs = self.world.reset(generator, env_mask=env_mask)
+        m = (torch.ones(self.E, dtype=torch.bool) if env_mask is None else env_mask.clone())
+        envs = m.numpy()
+        self.link.reset(envs)
+        self._zero_books(envs)
+        for t in (self.x_held, self.m_held, self.m_first, self.action):
+            t[m] = 0.0
+        self.has_first[m] = False
+        if self.track_sources:
+            for t in (self.src_obs, self.src_have, self.msg_src_obs, self.msg_src_have,
+                      self.msg_src_fly, self.msg_has):
+                t[m] = False if t.dtype == torch.bool else 0.0
+        if self.record and env_mask is None:
+            self.phases = []
+        return obs
+
+    @property
+    def done(self) -> torch.Tensor:
+        return self.world.done
+
+    # ------------------------------------------------------------------ the round
+    @torch.no_grad()
+    def step(self, act: Callable | None = None,
+             generator: torch.Generator | None = None) -> RoundOut:
+        """One control round of every live environment (module docstring). ``act(obs, x,
+        m, flying) -> (E, N, 2)`` chooses the actions from the observations, the
+        embeddings and the messages the heads read (default: the policy's actor,
+        deterministic or sampled from ``generator``); ``generator`` is also the plant's
+        (None: the one its reset kept)."""
+        w = self.world
+        live = ~w.done
+        flying = live[:, None] & ~w.arrived
+        f = flying.numpy()
+        t_k = self.link.now.copy()
+        pos = w.position.double().numpy()
+        obs = w.observe()
+        ex = self._exact_actor
+        x = self.agents.actor_embed(obs) if ex is None else torch.from_numpy(ex.embed(obs.numpy()))
+        ul = dl = None
+        t_dl = t_k
+        if self.radio:
+            ul, dl, head = self._radio_phases(pos, f, flying, obs, x, t_k)
+            t_dl = dl.t_end_s
+        else:
+            head = x.new_zeros(self.E, self.N, 0)
+        if act is None and ex is not None:
+            a = torch.from_numpy(ex.act(x.numpy(), head.numpy()))
+        elif act is None:
+            a, _ = self.agents.act(x, head, deterministic=self.deterministic,
+                                   generator=generator)
+        else:
+            a = act(obs, x, head, flying)
+        a = a * flying[..., None]
+        self.action = torch.where(flying[..., None], a, self.action)
+        switch = self._switch(f, t_k, t_dl, dl)
+        interval = np.maximum(self.t_min, t_dl - t_k)
+        if self.compute != "none":
+            last = np.where(f, switch, -np.inf).max(-1)
+            interval = np.where(f.any(-1), np.maximum(interval, last), interval)
+        interval = np.where(live.numpy(), interval, self.t_min)  # done: inert, any dt
+        self.link.advance_to(t_k + interval)
+        next_obs, reward, info = w.step(self.action, torch.from_numpy(interval), generator,
+                                        switch_s=torch.from_numpy(switch))
+        self._book(live.numpy(), f, interval, ul, dl, t_k, switch)
+        return RoundOut(obs, a, next_obs, reward, info, live, flying, interval, t_k, ul, dl,
+                        switch)
+
+    def _radio_phases(self, pos, f, flying, obs, x, t_k):
+        """Steps 2-4: the uplink phase, the helper, the downlink phase; returns (UL phase,
+        DL phase, what the heads read)."""
+        scn, link = self.scn, self.link
+        ul = link.phase("ul", pos, f, self.ul_bits, self.ul_power_dbm,
+                        float(scn.radio.uplink.max_delay_s), t_k, t_k)
+        t_ul = ul.t_end_s
+        got_ul = torch.from_numpy(ul.delivered)
+        self.x_held = torch.where(got_ul[..., None], x, self.x_held)
+        if self.track_sources:
+            self.src_obs = torch.where(got_ul[..., None], obs, self.src_obs)
+            self.src_have |= got_ul
+        m = self._messages(flying)
+        t_dl0 = t_ul + self.helper_s
+        if self.helper_s > 0.0:
+            link.advance_to(t_dl0)
+        dl = link.phase("dl", pos, f, self.dl_bits, self.dl_power_dbm,
+                        float(scn.radio.downlink.max_delay_s), t_dl0, t_ul)
+        got = torch.from_numpy(dl.delivered)
+        self.m_held = torch.where(got[..., None], m, self.m_held)
+        self.m_first = torch.where((got & ~self.has_first)[..., None], m, self.m_first)
+        self.has_first |= got
+        if self.track_sources:
+            g4 = got[:, :, None, None]
+            self.msg_src_obs = torch.where(g4, self.src_obs[:, None], self.msg_src_obs)
+            self.msg_src_have = torch.where(got[..., None], self.src_have[:, None],
+                                            self.msg_src_have)
+            self.msg_src_fly = torch.where(got[..., None], flying[:, None], self.msg_src_fly)
+            self.msg_has |= got
+        link.settle("ul", ul, t_ul)
+        link.settle("dl", dl, dl.t_end_s)
+        return ul, dl, self._head()
+
+    def _messages(self, flying: torch.Tensor) -> torch.Tensor:
+        """Every UAV's message from what the helper holds (rows of UAVs not flying: unused)."""
+        if self._exact_actor is None:
+            return self.helper("policy", self.x_held, flying)[0]
+        m = torch.zeros_like(self.m_held)
+        for e in flying.any(-1).nonzero().flatten().tolist():  # the helper node's shapes
+            m[e] = self.helper("policy", self.x_held[e], flying[e])[0]
+        return m
+
+    def _head(self) -> torch.Tensor:
+        """What the heads read in place of the held messages (``message.ablation``)."""
+        if self.ablation == "zero":
+            return torch.zeros_like(self.m_held)
+        if self.ablation == "frozen":
+            return torch.where(self.has_first[..., None], self.m_first, self.m_held)
+        return self.m_held
+
+    def _switch(self, f, t_k, t_dl, dl: Phase | None) -> np.ndarray:
+        """Seconds after t_k at which each UAV's new action takes effect: its DL delivery,
+        else the DL phase end (0 without a radio), plus its compute time."""
+        switch = np.broadcast_to((t_dl - t_k)[:, None], f.shape).copy()
+        if dl is not None:
+            switch = np.where(dl.delivered, dl.t_deliver_s - t_k[:, None], switch)
+        if self.compute != "none":
+            switch = switch + np.where(f, self.agent_s, 0.0)
+        return switch
+
+    def _book(self, live, f, interval, ul, dl, t_k, switch) -> None:
+        self.rounds += live
+        n_fly = f.sum(-1)
+        self.flying_rounds += n_fly
+        self.interval_sum += np.where(live, interval, 0.0)
+        if ul is not None:
+            self.stale_ul += n_fly - ul.delivered.sum(-1)
+            self.stale_dl += n_fly - dl.delivered.sum(-1)
+        if self.record:
+            self.phases.append((self.rounds - 1, live, ul, dl, t_k, switch, interval))
