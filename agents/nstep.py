@@ -16,6 +16,13 @@ over environments or agents) and, once it is full, returns the n-step transition
 at its oldest step for every environment that was live then. All agents of one environment
 share the window's next state (the helper's messages at s_{t+m} read every agent's state);
 each agent has its own ``steps`` (m, shorter for an agent that arrived inside the window).
+
+Rounds of different length (training with the radio): ``push(..., duration=d)`` gives each
+environment's step its length in reference rounds (``(E,)``, the interval over
+``control.training_interval_s``); the discount then counts simulated time, the reward of step
+j is discounted by ``gamma ** (elapsed before j)`` and ``steps`` is the window's elapsed
+length. ``extra``: tensors of the window's first step handed back with its transition (what
+the held messages were computed from).
 """
 
 from __future__ import annotations
@@ -41,7 +48,8 @@ class NStepWindow:
         self.steps: deque[dict[str, Tensor]] = deque()
 
     def push(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, active: Tensor,
-             arrived: Tensor, live: Tensor, done: Tensor) -> tuple[Tensor, ...] | None:
+             arrived: Tensor, live: Tensor, done: Tensor, duration: Tensor | None = None,
+             extra: tuple[Tensor, ...] = ()) -> tuple[Tensor, ...] | None:
         """Add one batched step (``(E, N, ...)`` tensors; ``live`` (E,): the env held an episode
         at the step's start; ``done`` (E,): the episode ended in this step; ``arrived``: the
         agent arrived in this step). Returns ``(obs, act, rew, next_obs, active, arrived,
@@ -64,12 +72,17 @@ class NStepWindow:
         steps = torch.zeros_like(first["rew"])
         arrived = torch.zeros_like(first["arrived"])
         last = torch.zeros(env_on.shape, dtype=torch.long)  # the window's last step per env
+        timed = "duration" in first
         for j, s in enumerate(self.steps):  # over the n steps of the window, not envs or agents
             if j > 0:
                 env_on = env_on & ~self.steps[j - 1]["done"]
             on = alive & env_on[:, None]
-            rew = rew + (self.gamma ** j) * s["rew"] * on
-            steps = steps + on
+            if timed:  # discount by the simulated time elapsed before this step
+                rew = rew + torch.pow(self.gamma, steps) * s["rew"] * on
+                steps = steps + on * s["duration"][:, None]
+            else:
+                rew = rew + (self.gamma ** j) * s["rew"] * on
+                steps = steps + on
             just = on & s["arrived"]
             arrived |= just
             alive = alive & ~just
@@ -78,9 +91,11 @@ class NStepWindow:
         next_obs = torch.stack([s["next_obs"] for s in self.steps])[last, envs]
         idx = first["live"].nonzero().squeeze(1)
         # an agent landed before the window (inactive) spans one step, as in the one-step case
-        steps = torch.where(first["active"], steps, torch.ones_like(steps))
+        one = first["duration"][:, None].expand_as(steps) if timed else torch.ones_like(steps)
+        steps = torch.where(first["active"], steps, one)
+        extra = tuple(first[k] for k in sorted(k for k in first if k.startswith("extra")))
         return tuple(t[idx] for t in (first["obs"], first["act"], rew, next_obs,
-                                      first["active"], arrived, steps))
+                                      first["active"], arrived, steps, *extra))
 
     def state_dict(self) -> dict[str, Any]:
         return {"n": self.n, "steps": [{k: v.clone() for k, v in s.items()} for s in self.steps]}

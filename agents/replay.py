@@ -13,8 +13,14 @@ Fields of one entry (all ``(N, ...)``):
 * ``arrived`` ``(N,)`` bool: the agent reached the destination during the transition (the
   learner bootstraps it from the absorbing goal state instead of the target V);
 * ``steps`` ``(N,)`` float, only in a buffer made with ``multi_step=True`` (n-step targets,
-  :mod:`agents.nstep`): the env steps the transition spans for that agent, so its target
-  discounts the bootstrap by ``gamma ** steps`` (``rew`` is then the discounted sum).
+  :mod:`agents.nstep`, or rounds of different length): the discount exponent of the bootstrap
+  for that agent, ``gamma ** steps`` (``rew`` is then the discounted sum);
+* ``held_*``, only in a buffer made with ``held_messages=True`` (training with the radio): what
+  the message each agent acted on was computed from -- ``held_obs`` ``(N, N, obs_dim)``, row
+  n the observations behind the embeddings the helper held for every UAV when it computed
+  agent n's held message; ``held_have`` ``(N, N)`` bool, whether it held one at all (else
+  zeros); ``held_fly`` ``(N, N)`` bool, the flying mask of that round; ``held_has`` ``(N,)``
+  bool, whether agent n held any message (else it read zeros).
 
 ``sample`` draws indices with the caller's ``torch.Generator`` and gathers with
 ``index_select``; nothing in ``add`` or ``sample`` reads a tensor value on the host (the fill
@@ -29,14 +35,24 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["Batch", "ReplayBuffer"]
+__all__ = ["Batch", "Held", "HELD_FIELDS", "ReplayBuffer"]
 
 _FIELDS = ("obs", "act", "rew", "next_obs", "active", "arrived")
+HELD_FIELDS = ("held_obs", "held_have", "held_fly", "held_has")
+
+
+class Held(NamedTuple):
+    """What the held messages of a minibatch were computed from (module docstring)."""
+
+    obs: Tensor  # (B, N, N, obs_dim)
+    have: Tensor  # (B, N, N)
+    fly: Tensor  # (B, N, N)
+    has: Tensor  # (B, N)
 
 
 class Batch(NamedTuple):
     """A minibatch of joint transitions, each field ``(B, N, ...)``; ``steps`` is None for
-    one-step transitions."""
+    one-step transitions, ``held`` None under a perfect channel."""
 
     obs: Tensor
     act: Tensor
@@ -45,6 +61,7 @@ class Batch(NamedTuple):
     active: Tensor
     arrived: Tensor
     steps: Tensor | None = None
+    held: Held | None = None
 
 
 class ReplayBuffer:
@@ -59,6 +76,7 @@ class ReplayBuffer:
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
         multi_step: bool = False,
+        held_messages: bool = False,
     ):
         if capacity < 1 or n_agents < 1 or obs_dim < 1 or act_dim < 1:
             raise ValueError(
@@ -79,6 +97,13 @@ class ReplayBuffer:
         self.fields = _FIELDS + (("steps",) if multi_step else ())
         if multi_step:
             self.steps = torch.ones(c, n, **f)
+        self.held_messages = bool(held_messages)
+        if held_messages:
+            self.held_obs = torch.zeros(c, n, n, obs_dim, **f)
+            self.held_have = torch.zeros(c, n, n, **b)
+            self.held_fly = torch.zeros(c, n, n, **b)
+            self.held_has = torch.zeros(c, n, **b)
+            self.fields = self.fields + HELD_FIELDS
         self.pos = 0  # next write index
         self.size = 0  # filled entries
 
@@ -94,15 +119,20 @@ class ReplayBuffer:
         active: Tensor,
         arrived: Tensor,
         steps: Tensor | None = None,
+        held: Held | tuple | None = None,
     ) -> None:
         """Append K joint transitions (each argument ``(K, N, ...)``), overwriting the oldest.
-        ``steps`` is required by a ``multi_step`` buffer and refused by the others."""
+        ``steps`` is required by a ``multi_step`` buffer and refused by the others; ``held``
+        likewise by a ``held_messages`` one."""
         k = int(obs.shape[0])
         if (steps is not None) != ("steps" in self.fields):
             raise ValueError("steps must be given exactly when the buffer is multi_step")
+        if (held is not None) != self.held_messages:
+            raise ValueError("held must be given exactly when the buffer holds held_messages")
         if k == 0:
             return
         values = (obs, act, rew, next_obs, active, arrived) + (() if steps is None else (steps,))
+        values = values + (() if held is None else tuple(held))
         if k > self.capacity:  # keep the newest capacity entries
             values = tuple(t[-self.capacity :] for t in values)
             k = self.capacity
@@ -127,7 +157,10 @@ class ReplayBuffer:
         idx = torch.randint(
             self.size, (batch_size,), generator=generator, device=self.obs.device
         )
-        return Batch(*(torch.index_select(getattr(self, name), 0, idx) for name in self.fields))
+        got = {name: torch.index_select(getattr(self, name), 0, idx) for name in self.fields}
+        held = (Held(*(got.pop(name) for name in HELD_FIELDS)) if self.held_messages
+                else None)
+        return Batch(**got, held=held)
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

@@ -61,7 +61,7 @@ import torch
 from torch import Tensor, nn
 
 from agents.networks import AgentNetwork, SACAgents, bound_log_std, squashed_gaussian
-from agents.replay import Batch
+from agents.replay import Batch, Held
 from agents.stacked import StackedLinear, StackedMLP, stacked_affine
 
 __all__ = ["MessageFn", "SACConfig", "SACLearner", "fused_mlp", "adam"]
@@ -272,9 +272,31 @@ class SACLearner:
     def _head_input(self, x: Tensor, m: Tensor) -> Tensor:
         return torch.cat((x, m), dim=-1) if m.shape[-1] else x
 
+    def _held_policy_messages(self, held: Held) -> Tensor:
+        """The policy messages the agents acted on, agent-major ``(N, B, msg_dim)``: for each
+        sample and agent n, the helper's message for n recomputed with the current networks
+        from what the helper held when it computed n's held message (``held``, see
+        :mod:`agents.replay`), zeros where n held none. Gradients reach the message module and
+        the policy encoder through the embeddings of those observations."""
+        b, n = held.has.shape
+        src = held.obs.permute(2, 0, 1, 3).reshape(n, b * n, -1)  # (N_src, B * N_recv, obs)
+        x = fused_mlp([self.agents.policy.encoder], src)
+        x = x * held.have.permute(2, 0, 1).reshape(n, b * n, 1).to(x.dtype)
+        fly = held.fly.permute(2, 0, 1).reshape(n, b * n)
+        m = self.message(("policy",), x, (False,), fly)  # row j: the message for UAV j
+        m = torch.diagonal(m.reshape(n, b, n, -1), dim1=0, dim2=2)  # (B, msg, N): j = n
+        m = m.permute(2, 0, 1)
+        return torch.where(held.has.transpose(0, 1)[..., None], m, torch.zeros_like(m))
+
     # ------------------------------------------------------------------ one update
-    def update(self, batch: Batch) -> dict[str, Tensor]:
-        """One gradient step on all losses; returns detached 0-d statistics (no host sync)."""
+    def update(self, batch: Batch, train_actor: bool = True) -> dict[str, Tensor]:
+        """One gradient step on all losses; returns detached 0-d statistics (no host sync).
+
+        ``batch.held`` (training with the radio): the actor reads the message it acted on,
+        recomputed from its sources (:meth:`_held_policy_messages`); the critics read the
+        message of the sampled state itself (centralised training: the critics never fly).
+        ``train_actor`` False: the critics only (the actor, its message module and the
+        entropy weight are held)."""
         ag, cfg, n = self.agents, self.config, self.n_agents
         obs = batch.obs.transpose(0, 1)  # agent-major (N, B, obs)
         next_obs = batch.next_obs.transpose(0, 1)
@@ -300,7 +322,11 @@ class SACLearner:
 
         # ---- policy and V on s: one fused encoder, one helper call, fused hidden head layers
         x_pv = fused_mlp([ag.policy.encoder, ag.v.encoder], torch.cat((obs, obs), dim=0))
-        m_pv = self._messages(("policy", "v"), x_pv, (False, False), active)
+        if batch.held is None:
+            m_pv = self._messages(("policy", "v"), x_pv, (False, False), active)
+        else:
+            m_v = self._messages(("v",), x_pv[n:], (False,), active)
+            m_pv = torch.cat((self._held_policy_messages(batch.held), m_v), dim=0)
         h_pv = fused_mlp([ag.policy.head, ag.v.head], self._head_input(x_pv, m_pv), last=False)
         pol = _last_layer(ag.policy, h_pv[:n])
         v = _last_layer(ag.v, h_pv[n:]).squeeze(-1)  # (N, B)
@@ -331,9 +357,9 @@ class SACLearner:
         v_target = (q_pi_min - alpha * logp).detach()
         v_loss = 0.5 * (w * (v - v_target).square()).sum() / w_sum
         pi_loss = (w * (alpha * logp - q_pi_min)).sum() / w_sum
-        total = q_loss + v_loss + pi_loss
+        total = q_loss + v_loss + (pi_loss if train_actor else 0.0)
         mean_logp = (w * logp.detach()).sum() / w_sum
-        if cfg.auto_entropy:
+        if cfg.auto_entropy and train_actor:
             total = total - self.log_alpha * (mean_logp + self.target_entropy)
 
         self.optimizer.zero_grad(set_to_none=True)

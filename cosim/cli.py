@@ -137,12 +137,13 @@ def cmd_evaluate(args) -> int:
     messages = args.messages or scn.message.ablation
     result = eval_mod.evaluate(
         scn, method, policy_path=args.policy, episodes=args.episodes, seed=args.seed,
-        messages=messages, compare=args.compare,
+        messages=messages, compare=args.compare, channel=args.channel,
+        compare_policy=args.compare_policy,
     )
     if args.json:
         print(json.dumps(result))
         return 0
-    Console().print(eval_mod.result_table(result, method, scn.name, messages))
+    Console().print(eval_mod.result_table(result, method, scn.name, messages, args.channel))
     return 0
 
 

@@ -105,7 +105,8 @@ def add_run_parser(sub, handler) -> None:
 
 def add_train_parsers(sub, train, evaluate) -> None:
     """`cosim train` and `cosim evaluate`, handled by `train` and `evaluate`."""
-    p = sub.add_parser("train", help="train a method with multi-agent SAC (perfect channel)")
+    p = sub.add_parser("train", help="train a method with multi-agent SAC (perfect channel, or "
+                                     "the emulated radio with training.channel: emulated)")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
     p.add_argument("--method", default=None, metavar="M",
                    help="none, vanilla, mhaK or ishaK (default: the scenario's method)")
@@ -124,7 +125,8 @@ def add_train_parsers(sub, train, evaluate) -> None:
                    help="override a dotted scenario key (repeatable)")
     p.set_defaults(func=train)
 
-    p = sub.add_parser("evaluate", help="evaluate a policy under a perfect channel")
+    p = sub.add_parser("evaluate", help="evaluate a policy from held-out starts (perfect "
+                                        "channel, or the emulated radio)")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file")
     p.add_argument("--method", default=None, metavar="M",
                    help="none, vanilla, mhaK or ishaK (default: the scenario's method)")
@@ -137,6 +139,14 @@ def add_train_parsers(sub, train, evaluate) -> None:
                    metavar="ABLATION",
                    help="also fly the same starts with this ablation and print the paired "
                         "differences with 95 %% intervals")
+    p.add_argument("--channel", default="perfect", choices=("perfect", "emulated"),
+                   help="perfect: every message at once, the fixed training interval (default); "
+                        "emulated: every round through the batched control round with the "
+                        "scenario's radio, as cosim run times it (set the power with --set "
+                        "radio.downlink.power_dbm=P)")
+    p.add_argument("--compare-policy", default=None, metavar="PATH",
+                   help="also fly the same starts and channel with this policy file (same "
+                        "method) and print the paired differences, this policy minus that one")
     p.add_argument("--episodes", type=int, default=None, metavar="K",
                    help="held-out start configurations (default: evaluation.episodes)")
     p.add_argument("--seed", type=int, default=None, metavar="S",

@@ -1,15 +1,26 @@
 """The `training` section of the scenario schema (cosim.scenario imports it): multi-agent SAC
-under a perfect channel (cosim.jobs.train), its replay, targets, checkpoints and warm starts."""
+under a perfect channel or the emulated radio (cosim.jobs.train), its replay, targets,
+checkpoints and warm starts."""
 
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, model_serializer, model_validator
 
-from cosim.schema_types import NO_BOOL, NonNegative, NonNegativeInt, Positive, PositiveInt, Section
+from cosim.schema_types import (
+    NO_BOOL,
+    NonNegative,
+    NonNegativeInt,
+    Positive,
+    PositiveInt,
+    Section,
+    keyed,
+)
 
 __all__ = ["TrainingConfig"]
+
+PowerDbm = Annotated[float, Field(ge=-50.0, le=70.0), NO_BOOL]
 
 
 class TrainingConfig(Section):
@@ -64,3 +75,51 @@ class TrainingConfig(Section):
         description="deterministic validation episodes at every checkpoint (own seed stream); "
         "the best policy so far is kept as policy_best.pt (0: off)",
     )
+
+    channel: Literal["perfect", "emulated"] = Field(
+        "perfect", description="perfect: every message delivered at once, a fixed "
+        "control.training_interval_s (the paper); emulated: every round through the batched "
+        "control round with the scenario's radio (payload-timed links, stale messages, the "
+        "emergent interval, actions switching at their DL delivery), as cosim run flies it"
+    )
+    downlink_power_dbm: Annotated[list[PowerDbm] | None, Field(min_length=2, max_length=2)] = (
+        Field(None, description="emulated: [lo, hi] dBm, the BS power drawn uniformly per "
+              "episode, so that one policy serves a power sweep (None: radio.downlink.power_dbm)")
+    )
+    uplink_power_dbm: Annotated[list[PowerDbm] | None, Field(min_length=2, max_length=2)] = (
+        Field(None, description="emulated: [lo, hi] dBm, the UAVs' power drawn uniformly per "
+              "episode (None: radio.uplink.power_dbm)")
+    )
+    critic_only_updates: NonNegativeInt = Field(
+        0, description="the first updates train the critics only (the actor and its message "
+        "module held): a warm start from a policy file brings an actor but no critics"
+    )
+    warmup_actions: Literal["uniform", "policy"] = Field(
+        "uniform", description="actions of the warmup_steps: uniform random, or the policy's "
+        "own (sampled; for a warm start that should not forget what it flies)"
+    )
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        for key in ("downlink_power_dbm", "uplink_power_dbm"):
+            value = getattr(self, key)
+            if value is not None and value[0] > value[1]:
+                raise keyed(f"training.{key}", list(value), "must be [lo, hi] with lo <= hi")
+            if value is not None and self.channel == "perfect":
+                raise keyed(f"training.{key}", list(value), "draws link budgets for "
+                            "training.channel: emulated (a perfect channel has none)")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _defaults_of_radio_training_left_out(self, handler):
+        # keys added later leave the configuration hashes of older scenarios alone
+        data = handler(self)
+        for key, default in _RADIO_TRAINING_DEFAULTS.items():
+            if isinstance(data, dict) and data.get(key) == default:
+                data.pop(key)
+        return data
+
+
+_RADIO_TRAINING_DEFAULTS = {"channel": "perfect", "downlink_power_dbm": None,
+                            "uplink_power_dbm": None, "critic_only_updates": 0,
+                            "warmup_actions": "uniform"}

@@ -52,7 +52,10 @@ def training_hash(scn: Scenario) -> str:
     an uninterrupted run bit for bit)."""
     import hashlib
 
-    data = scn.model_dump(mode="json", exclude=set(RESUME_FREE_KEYS))
+    free = set(RESUME_FREE_KEYS)
+    if scn.training.channel == "emulated":  # then training flies the radio and the messages
+        free -= {"radio", "message"}
+    data = scn.model_dump(mode="json", exclude=free)
     for key in RESUME_FREE_TRAINING_KEYS:
         data["training"].pop(key, None)
     for key, default in (("init_from", None), ("n_step", 1)):  # keys added later, at their
@@ -60,8 +63,9 @@ def training_hash(scn: Scenario) -> str:
             data["training"].pop(key, None)
     # after loading, the crossing reference N is None or the N flown: it says nothing more
     data["world"]["start"].pop("crossing_reference_uavs", None)
-    for key in ("compute", "compute_helper_s", "compute_agent_s"):  # training has no radio
-        data["control"].pop(key, None)  # and no compute time: the perfect, instant channel
+    if scn.training.channel == "perfect":  # no radio, no compute time: the instant channel
+        for key in ("compute", "compute_helper_s", "compute_agent_s"):
+            data["control"].pop(key, None)
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -121,8 +125,10 @@ def _validate(tr, k: int) -> None:
     ``policy_best.pt`` (see :func:`save`) and every result in ``validation.csv``."""
     from cosim.jobs.evaluate import VALIDATION_SEED_OFFSET, evaluate_policy
 
+    channel = tr.scn.training.channel
     res = evaluate_policy(tr.scn, tr.policy, episodes=k, seed=tr.seed,
-                          offset=VALIDATION_SEED_OFFSET)
+                          offset=VALIDATION_SEED_OFFSET, channel=channel,
+                          dl_powers=_validation_powers(tr.scn, k))
     row = {"episode": tr.episode, "updates": tr.updates, "wall_s": round(tr.wall_s, 3),
            **res}
     tr.validation.append(row)
@@ -137,6 +143,16 @@ def _validate(tr, k: int) -> None:
         tr.policy.save(tr.out / BEST, execution_only=True)
         tr.policy.meta = meta_before
     write_csv_atomic(tr.validation, tr.out / VALIDATION)
+
+
+def _validation_powers(scn, k: int):
+    """Training with a range of BS powers validates over that range: the validation starts
+    fly at k powers spaced evenly across it (None: the scenario's power)."""
+    rng = scn.training.downlink_power_dbm
+    if scn.training.channel != "emulated" or rng is None:
+        return None
+    lo, hi = rng
+    return [lo + (hi - lo) * (i + 0.5) / k for i in range(k)]
 
 
 def state_dict(tr) -> dict[str, Any]:
@@ -156,6 +172,7 @@ def state_dict(tr) -> dict[str, Any]:
         "learner": tr.learner.state_dict(),
         "replay": tr.buffer.state_dict(),
         **({} if tr.window is None else {"nstep": tr.window.state_dict()}),
+        **({} if tr.radio is None else {"radio": tr.radio.state_dict()}),
         "generators": {k: g.get_state() for k, g in tr.gens.items()},
         "world": tr.world.state_dict(),
         "episodes": {
@@ -193,6 +210,8 @@ def load_state_dict(tr, state: dict[str, Any], source: str) -> None:
     for k, g in tr.gens.items():
         g.set_state(state["generators"][k])
     tr.world.load_state_dict(state["world"])
+    if tr.radio is not None:
+        tr.radio.load_state_dict(state["radio"])
     tr.episode = int(state["episode"])
     tr.env_steps = int(state["env_steps"])
     tr.wall_s = float(state["wall_s"])
@@ -226,6 +245,8 @@ def warm_start(tr, folder_or_file: str) -> None:
         state = torch.load(src, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise UserError("training.init_from", f"cannot load {src} ({exc})") from None
+    if isinstance(state, dict) and state.get("format") != CHECKPOINT_FORMAT and "agents" in state:
+        return _warm_start_from_policy(tr, src, state)
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise UserError("training.init_from", f"not a {CHECKPOINT_FORMAT} file", str(src))
     other = Policy.from_state(state["policy"], f"training.init_from {src}")
@@ -244,6 +265,28 @@ def warm_start(tr, folder_or_file: str) -> None:
         "file": str(src), "sha256": digest, "method": state["method"],
         "episode": int(state["episode"]), "updates": int(state["learner"]["updates"]),
         "message_values_kept": rows,
+    }
+
+
+def _warm_start_from_policy(tr, src: Path, state: dict[str, Any]) -> None:
+    """A policy file (e.g. a shipped one) starts the actor and the helper's policy module; the
+    critics start fresh (an execution-only file has none: see ``training.critic_only_updates``
+    and ``training.warmup_actions``)."""
+    import hashlib
+
+    other = Policy.from_state(state, f"training.init_from {src}")
+    if other.method != tr.method:
+        raise UserError("training.init_from", f"the policy file holds a {other.method!r} "
+                        f"policy, this training is for {tr.method!r}", str(src))
+    other = other.for_uavs(tr.policy.num_uavs, tr.policy.agents.obs_dim,
+                           source=f"training.init_from {src}")
+    with torch.no_grad():
+        tr.policy.agents.policy.load_state_dict(other.agents.policy.state_dict())
+        tr.policy.helper["policy"].load_state_dict(other.helper["policy"].state_dict())
+    tr.policy.meta["init_from"] = {
+        "file": str(src), "sha256": hashlib.sha256(src.read_bytes()).hexdigest(),
+        "method": other.method, "policy_file": True,
+        "updates": int(other.meta.get("updates", 0) or 0),
     }
 
 

@@ -1,8 +1,13 @@
-"""Perfect-channel evaluation of a trained policy (``cosim evaluate``), with message ablations.
+"""Evaluation of a trained policy (``cosim evaluate``) from held-out starts, with message
+ablations, under a perfect channel or the emulated radio.
 
-K episodes are flown as K environments of one batched :class:`~cosim.plant.world.World`, with the
-fixed control interval ``control.training_interval_s`` and every message delivered at once
-(the co-simulated evaluation over emulated links is ``cosim run``). Actions are deterministic
+K episodes are flown as K environments of one batched :class:`~cosim.plant.world.World`.
+``channel="perfect"``: the fixed control interval ``control.training_interval_s``, every
+message delivered at once. ``channel="emulated"``: every round through the batched control
+round with the scenario's radio (:class:`cosim.runtime.batched.BatchedRound`: the
+co-simulation's timing, many episodes at once; ``cosim run`` flies the nodes over zenoh).
+The starts are the same under both channels; the wind draws follow each episode's sub-steps,
+so under the emulated channel they differ between policies after the first round. Actions are deterministic
 (the mode of each actor's Gaussian, squashed). Start configurations and wind come from a
 generator seeded with ``seed + EVAL_SEED_OFFSET``, a stream training never uses (training
 derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.jobs.train`, and selects its
@@ -33,15 +38,17 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch
 
 from cosim.errors import UserError
 from cosim.plant.metrics import summarize
 from cosim.plant.world import World
 from cosim.policy import Policy, load_shipped
+from cosim.runtime.batched import BatchedRound
 from cosim.scenario import Scenario
 
-__all__ = ["EVAL_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "ABLATIONS", "evaluate",
+__all__ = ["EVAL_SEED_OFFSET", "VALIDATION_SEED_OFFSET", "ABLATIONS", "CHANNELS", "evaluate",
            "evaluate_policy", "fly", "rollout", "summary_with_intervals", "paired_differences",
            "JSON_KEYS"]
 
@@ -49,6 +56,8 @@ EVAL_SEED_OFFSET = 7_777_777
 VALIDATION_SEED_OFFSET = 5_555_555  # checkpoint selection during training: not the test starts
 _SHUFFLE_STREAM = 3_333_333  # the shuffled ablation's own generator (starts/wind untouched)
 ABLATIONS = ("perfect", "zero", "frozen", "shuffled")
+CHANNELS = ("perfect", "emulated")
+_CHANNEL_STREAM = 4_444_444  # the emulated channel's random draws (starts and wind untouched)
 BOOTSTRAP_RESAMPLES = 2000
 JSON_KEYS = (
     "arrived_fraction",
@@ -107,20 +116,29 @@ def rollout(
     seed: int | None = None,
     offset: int | None = None,
     messages: str = "perfect",
+    channel: str = "perfect",
+    dl_powers: Any = None,
 ) -> dict[str, Any]:
     """Fly ``policy`` on ``scn`` for ``episodes`` held-out starts; the world's per-episode
     metrics (:meth:`World.metrics`) and ``final_position_m`` (E, N, 2). The starts come from
     seed ``seed + offset`` (default :data:`EVAL_SEED_OFFSET`; training's validation uses
-    :data:`VALIDATION_SEED_OFFSET`)."""
+    :data:`VALIDATION_SEED_OFFSET`). ``channel="emulated"``: through the batched round
+    (module docstring), which also gives ``mean_interval_s``, ``stale_ul_fraction``,
+    ``stale_dl_fraction`` and ``energy_dl_j`` per episode; ``dl_powers``: one BS power per
+    episode (None: ``radio.downlink.power_dbm``)."""
     k = int(scn.evaluation.episodes if episodes is None else episodes)
     if k < 1:
         raise UserError("--episodes", "must be >= 1", k)
     if messages not in ABLATIONS:
         raise UserError("--messages", f"must be one of {', '.join(ABLATIONS)}", messages)
+    if channel not in CHANNELS:
+        raise UserError("--channel", f"must be one of {', '.join(CHANNELS)}", channel)
     params = scn.world
     policy = policy.for_uavs(params.num_uavs, params.obs_dim)  # a shared policy flies any N
     base = int(scn.seed if seed is None else seed)
     gen = torch.Generator().manual_seed(base + (EVAL_SEED_OFFSET if offset is None else offset))
+    if channel == "emulated":
+        return _rollout_emulated(scn, policy, k, gen, base, messages, dl_powers)
     shuffle_gen = torch.Generator().manual_seed(base + _SHUFFLE_STREAM)
     world = World(params, n_envs=k)
     obs = world.reset(gen)
@@ -130,6 +148,32 @@ def rollout(
     return out
 
 
+def _rollout_emulated(scn, policy, k, gen, base, messages, dl_powers) -> dict[str, Any]:
+    rnd = BatchedRound(scn, policy, k, ablation=messages,
+                       channel_rng=np.random.default_rng(base + _CHANNEL_STREAM))
+    if dl_powers is not None:
+        rnd.dl_power_dbm[:] = np.asarray(dl_powers, dtype=float)
+    rnd.reset(gen)
+    while not bool(rnd.done.all()):
+        rnd.step(generator=gen)
+    out = rnd.world.metrics()
+    out["final_position_m"] = rnd.world.position.clone()
+    per = np.maximum(rnd.flying_rounds, 1)
+    out["mean_interval_s"] = torch.from_numpy(rnd.interval_sum / np.maximum(rnd.rounds, 1))
+    out["stale_ul_fraction"] = torch.from_numpy(rnd.stale_ul / per)
+    out["stale_dl_fraction"] = torch.from_numpy(rnd.stale_dl / per)
+    out["energy_dl_j"] = torch.from_numpy(rnd.link.energy_j[..., 1].sum(-1))
+    return out
+
+
+RADIO_KEYS = ("mean_interval_s", "stale_ul_fraction", "stale_dl_fraction", "energy_dl_j")
+
+
+def _radio_means(m: dict[str, Any]) -> dict[str, float]:
+    """Episode means of the emulated channel's figures (none under a perfect channel)."""
+    return {key: float(m[key].mean()) for key in RADIO_KEYS if key in m}
+
+
 def evaluate_policy(
     scn: Scenario,
     policy: Policy,
@@ -137,12 +181,15 @@ def evaluate_policy(
     seed: int | None = None,
     offset: int | None = None,
     messages: str = "perfect",
+    channel: str = "perfect",
+    dl_powers: Any = None,
 ) -> dict[str, Any]:
-    """The summary dict (:data:`JSON_KEYS`) of :func:`rollout`."""
-    m = rollout(scn, policy, episodes, seed, offset, messages)
+    """The summary dict (:data:`JSON_KEYS`, and under the emulated channel
+    :data:`RADIO_KEYS`) of :func:`rollout`."""
+    m = rollout(scn, policy, episodes, seed, offset, messages, channel, dl_powers)
     out = summarize(m)
     out["episodes"] = int(m["done"].shape[0])
-    return {key: out[key] for key in JSON_KEYS}
+    return {**{key: out[key] for key in JSON_KEYS}, **_radio_means(m)}
 
 
 # ---------------------------------------------------------------------------- intervals
@@ -186,6 +233,7 @@ def summary_with_intervals(m: dict[str, Any]) -> dict[str, Any]:
     """:func:`summarize` plus ``<metric>_ci95`` = [low, high] for :data:`CI_KEYS`."""
     out = summarize(m)
     out["episodes"] = int(m["done"].shape[0])
+    out.update(_radio_means(m))
     s = _per_episode(m)
     boot = _metrics_of(s, _resamples(out["episodes"]))
     for key in CI_KEYS:
@@ -219,30 +267,52 @@ def evaluate(
     seed: int | None = None,
     messages: str = "perfect",
     compare: str | None = None,
+    channel: str = "perfect",
+    compare_policy: str | None = None,
 ) -> dict[str, Any]:
-    """Evaluate the shipped policy of ``method`` for ``scn`` (or the file ``policy_path``):
-    the summary with intervals; with ``compare`` (an ablation), also ``paired``: the paired
-    differences of this run to that one over the same starts."""
-    policy = (load_shipped(method, scn.name) if policy_path is None else
-              Policy.load(policy_path, "--policy"))
-    if policy.method != method:
-        raise UserError("--method", f"the policy file holds a {policy.method!r} policy",
-                        method)
-    m = rollout(scn, policy, episodes=episodes, seed=seed, messages=messages)
+    """Evaluate the shipped policy of ``method`` for ``scn`` (or the file ``policy_path``)
+    under ``channel``: the summary with intervals; with ``compare`` (an ablation), also
+    ``paired``: the paired differences of this run to that one over the same starts; with
+    ``compare_policy`` (a policy file of the same method), ``paired`` against that policy
+    flown over the same starts and channel (this policy minus the other)."""
+    policy = _policy_for(scn, method, policy_path, "--policy")
+    if compare is not None and compare_policy is not None:
+        raise UserError("--compare-policy", "compares two policies with the same messages; "
+                        "it cannot be combined with --compare (an ablation)", compare_policy)
+    m = rollout(scn, policy, episodes=episodes, seed=seed, messages=messages, channel=channel)
     out = summary_with_intervals(m)
     out["messages"] = messages
+    out["channel"] = channel
     if compare is not None:
-        ref = rollout(scn, policy, episodes=episodes, seed=seed, messages=compare)
+        ref = rollout(scn, policy, episodes=episodes, seed=seed, messages=compare,
+                      channel=channel)
         out["paired"] = {"against": compare, **paired_differences(m, ref)}
+    if compare_policy is not None:
+        other = _policy_for(scn, method, compare_policy, "--compare-policy")
+        ref = rollout(scn, other, episodes=episodes, seed=seed, messages=messages,
+                      channel=channel)
+        out["compared"] = {"policy": compare_policy, **summary_with_intervals(ref)}
+        out["paired"] = {"against": f"policy {compare_policy}", **paired_differences(m, ref)}
     return out
 
 
-def result_table(result: dict[str, Any], method: str, scenario_name: str, messages: str) -> Any:
+def _policy_for(scn: Scenario, method: str, path: str | None, option: str) -> Policy:
+    policy = load_shipped(method, scn.name) if path is None else Policy.load(path, option)
+    if policy.method != method:
+        raise UserError(option if path is not None else "--method",
+                        f"the policy file holds a {policy.method!r} policy, not {method!r}",
+                        path or method)
+    return policy
+
+
+def result_table(result: dict[str, Any], method: str, scenario_name: str, messages: str,
+                 channel: str = "perfect") -> Any:
     """``cosim evaluate``'s table of :func:`evaluate`'s result: the metrics with their 95 %
     intervals, and the paired differences when there are any."""
     from rich.table import Table
 
-    table = Table(title=f"{method} on {scenario_name!r}: perfect channel, {messages} messages, "
+    where = "perfect channel" if channel == "perfect" else "emulated channel"
+    table = Table(title=f"{method} on {scenario_name!r}: {where}, {messages} messages, "
                         f"{result['episodes']} held-out starts, deterministic actions")
     table.add_column("metric", style="bold")
     table.add_column("value", justify="right")
@@ -259,6 +329,16 @@ def result_table(result: dict[str, Any], method: str, scenario_name: str, messag
     table.add_row("travel time, mean over UAVs (s)", f"{result['travel_time_mean_s']:.2f}",
                   ci("travel_time_mean", ".2f"))
     table.add_row("travel time, max over UAVs (s)", f"{result['travel_time_max_s']:.2f}", "")
+    for key, label, fmt in (("mean_interval_s", "control interval, mean (s)", ".3f"),
+                            ("stale_dl_fraction", "stale downlinks", ".3f"),
+                            ("stale_ul_fraction", "stale uplinks", ".3f")):
+        if key in result:
+            table.add_row(label, f"{result[key]:{fmt}}", "")
+    if "compared" in result:
+        other = result["compared"]
+        table.add_row("other policy: collision risk", f"{other['collision_risk']:.4f}",
+                      "[{:.4f}, {:.4f}]".format(*other["collision_risk_ci95"]))
+        table.add_row("other policy: arrived fraction", f"{other['arrived_fraction']:.3f}", "")
     if "paired" in result:
         pr = result["paired"]
         for key, label, fmt in (("collision_risk", "collision risk", ".4f"),

@@ -1,9 +1,13 @@
-"""Training driver: multi-agent SAC with the helper in the loop, under a perfect channel.
+"""Training driver: multi-agent SAC with the helper in the loop, under a perfect channel or
+the emulated radio.
 
 ``cosim train SCENARIO --method M --out DIR`` runs :func:`train`. E = ``training.n_envs``
-environments are stepped as one batch with the fixed control interval
-``control.training_interval_s`` (0.1 s, as in the paper); every message is delivered at once
-(perfect channel). An environment whose episode ends (every UAV arrived, or the horizon) starts
+environments are stepped as one batch. ``training.channel: perfect`` (the paper): the fixed
+control interval ``control.training_interval_s`` (0.1 s), every message delivered at once.
+``training.channel: emulated``: every env step is one batched control round with the
+scenario's radio (:mod:`cosim.jobs.radio_training`: the delays, stale messages, emergent
+intervals and late action switches the co-simulation flies with, the discount per simulated
+second, link budgets drawn per episode). An environment whose episode ends (every UAV arrived, or the horizon) starts
 the next episode at the following step, until ``--episodes`` episodes were started; the
 episode counter counts finished episodes. After every batched env step the learner makes
 ``training.updates_per_step`` updates of ``training.batch_size`` joint transitions (once
@@ -75,6 +79,7 @@ from cosim.jobs.checkpoint import (  # noqa: F401  (re-exported: the training fi
 )
 from cosim.jobs.exits import stop_exception
 from cosim.jobs.progress import TrainingProgress
+from cosim.jobs.radio_training import RadioSteps
 from cosim.plant.world import World
 from cosim.policy import Policy
 from cosim.provenance import command_line
@@ -186,11 +191,16 @@ class Trainer:
             self.config,
             generator=_generator(self.seed, "learner"),
         )
+        # the emulated radio: rounds of different length (a per-transition discount) and the
+        # sources of the messages acted on
+        self.radio = RadioSteps(self) if t.channel == "emulated" else None
         self.buffer = ReplayBuffer(int(t.buffer_size), n, self.world_params.obs_dim, ACT_DIM,
-                                   multi_step=t.n_step > 1)
+                                   multi_step=t.n_step > 1 or self.radio is not None,
+                                   held_messages=self.radio is not None)
         # n-step targets: transitions enter the buffer n - 1 steps late, summed (agents.nstep)
         self.window = NStepWindow(t.n_step, t.gamma) if t.n_step > 1 else None
-        self.world = World(self.world_params, n_envs=self.n_envs)
+        self.world = (World(self.world_params, n_envs=self.n_envs) if self.radio is None
+                      else self.radio.world)
         n_e = self.n_envs
         self.episode = 0  # finished episodes
         self.launched = 0  # started episodes
@@ -231,7 +241,8 @@ class Trainer:
             return
         mask = torch.zeros(self.n_envs, dtype=torch.bool)
         mask[idle[:k]] = True
-        self.obs = self.world.reset(self.gens["env"], env_mask=mask)
+        reset = self.world.reset if self.radio is None else self.radio.reset
+        self.obs = reset(self.gens["env"], env_mask=mask)
         self.ep_return[mask] = 0.0
         self.running |= mask
         self.launched += k
@@ -242,27 +253,28 @@ class Trainer:
         obs = self.obs
         live = ~world.done
         active = live[:, None] & ~world.arrived
-        if self.env_steps < t.warmup_steps:
-            a = torch.rand(obs.shape[:-1] + (ACT_DIM,), generator=self.gens["act"]) * 2 - 1
+        warm = self.env_steps < t.warmup_steps
+        duration = held = None
+        if self.radio is not None:
+            out, duration, held = self.radio.step(
+                warm and t.warmup_actions == "uniform", self.gens["act"], self.gens["env"])
+            a, next_obs, reward, info = out.action, out.next_obs, out.reward, out.info
         else:
-            a = self.learner.act(obs, generator=self.gens["act"], flying=active)
-        a = a * active.unsqueeze(-1)
-        next_obs, reward, info = world.step(a, self.dt, self.gens["env"])
-        idx = live.nonzero().squeeze(1)
-        if self.window is None:
-            self.buffer.add(obs[idx], a[idx], reward[idx], next_obs[idx], active[idx],
-                            info["just_arrived"][idx])
-        else:
-            ready = self.window.push(obs, a, reward, next_obs, active, info["just_arrived"],
-                                     live, info["done"] & live)
-            if ready is not None:
-                self.buffer.add(*ready)
+            if warm and t.warmup_actions == "uniform":
+                a = torch.rand(obs.shape[:-1] + (ACT_DIM,), generator=self.gens["act"]) * 2 - 1
+            else:
+                a = self.learner.act(obs, generator=self.gens["act"], flying=active)
+            a = a * active.unsqueeze(-1)
+            next_obs, reward, info = world.step(a, self.dt, self.gens["env"])
+        self._store(obs, a, reward, next_obs, active, info, live, duration, held)
         self.ep_return += reward.to(torch.float64)
-        self.env_steps += int(idx.numel())
+        self.env_steps += int(live.sum())
         self.obs = next_obs
         if self.env_steps >= t.warmup_steps and len(self.buffer) >= t.batch_size:
+            actor = self.updates >= t.critic_only_updates
             for _ in range(t.updates_per_step):
-                stats = self.learner.update(self.buffer.sample(t.batch_size, self.gens["replay"]))
+                stats = self.learner.update(self.buffer.sample(t.batch_size, self.gens["replay"]),
+                                            train_actor=actor)
                 for key in STAT_KEYS:
                     self.stat_sums[key] += stats[key]
             self.stat_count += t.updates_per_step
@@ -270,6 +282,25 @@ class Trainer:
         if bool(ended.any()):
             self._log_episodes(ended.nonzero().squeeze(1).tolist())
             self.running &= ~ended
+
+    def _store(self, obs, a, reward, next_obs, active, info, live, duration, held) -> None:
+        """The step's transitions into the buffer (through the n-step window if any);
+        ``duration`` (E,): the rounds' lengths in reference rounds (emulated channel, the
+        discount's exponent); ``held``: the sources of the messages acted on."""
+        arrived = info["just_arrived"]
+        if self.window is not None:
+            ready = self.window.push(obs, a, reward, next_obs, active, arrived, live,
+                                     info["done"] & live, duration=duration,
+                                     extra=() if held is None else held)
+            if ready is not None:
+                self.buffer.add(*ready[:7], held=None if held is None else ready[7:])
+            return
+        idx = live.nonzero().squeeze(1)
+        steps = None if duration is None else (
+            duration[:, None].to(reward.dtype).expand_as(reward)[idx])
+        self.buffer.add(obs[idx], a[idx], reward[idx], next_obs[idx], active[idx],
+                        arrived[idx], steps=steps,
+                        held=None if held is None else tuple(h[idx] for h in held))
 
     def _log_episodes(self, envs: list[int]) -> None:
         m = self.world.metrics()

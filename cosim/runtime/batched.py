@@ -318,3 +318,36 @@ class BatchedRound:
             self.stale_dl += n_fly - dl.delivered.sum(-1)
         if self.record:
             self.phases.append((self.rounds - 1, live, ul, dl, t_k, switch, interval))
+
+    # ------------------------------------------------------------------ checkpoints
+    _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
+    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_has")
+    _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
+              "ul_power_dbm", "dl_power_dbm")
+
+    def state_dict(self) -> dict:
+        """What the round holds between rounds (not the world, which its owner saves), as
+        plain tensors and the channel generator's state."""
+        names = self._TENSORS + (self._SOURCES if self.track_sources else ())
+        state = {n: getattr(self, n).clone() for n in names}
+        state.update({n: torch.from_numpy(np.array(getattr(self, n))) for n in self._BOOKS})
+        link = self.link
+        state["link"] = {"now": torch.from_numpy(link.now.copy()),
+                         "energy_j": torch.from_numpy(link.energy_j.copy()),
+                         **{f"held_{d}": torch.from_numpy(v.copy())
+                            for d, v in link.held_gen_s.items()},
+                         "rng": link.rng.bit_generator.state}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        names = self._TENSORS + (self._SOURCES if self.track_sources else ())
+        for n in names:
+            setattr(self, n, state[n].clone())
+        for n in self._BOOKS:
+            getattr(self, n)[...] = state[n].numpy()
+        link, s = self.link, state["link"]
+        link.now = s["now"].numpy().copy()
+        link.energy_j = s["energy_j"].numpy().copy()
+        for d in link.held_gen_s:
+            link.held_gen_s[d] = s[f"held_{d}"].numpy().copy()
+        link.rng.bit_generator.state = s["rng"]
