@@ -20,7 +20,9 @@ Fields of one entry (all ``(N, ...)``):
   n the observations behind the embeddings the helper held for every UAV when it computed
   agent n's held message; ``held_have`` ``(N, N)`` bool, whether it held one at all (else
   zeros); ``held_fly`` ``(N, N)`` bool, the flying mask of that round; ``held_has`` ``(N,)``
-  bool, whether agent n held any message (else it read zeros).
+  bool, whether agent n held any message (else it read zeros); ``held_round`` ``(N,)`` int,
+  the round that message was computed in (agents whose messages share it share the sources:
+  the learner computes each such set once).
 
 ``sample`` draws indices with the caller's ``torch.Generator`` and gathers with
 ``index_select``; nothing in ``add`` or ``sample`` reads a tensor value on the host (the fill
@@ -38,7 +40,7 @@ from torch import Tensor
 __all__ = ["Batch", "Held", "HELD_FIELDS", "ReplayBuffer"]
 
 _FIELDS = ("obs", "act", "rew", "next_obs", "active", "arrived")
-HELD_FIELDS = ("held_obs", "held_have", "held_fly", "held_has")
+HELD_FIELDS = ("held_obs", "held_have", "held_fly", "held_has", "held_round")
 
 
 class Held(NamedTuple):
@@ -48,6 +50,7 @@ class Held(NamedTuple):
     have: Tensor  # (B, N, N)
     fly: Tensor  # (B, N, N)
     has: Tensor  # (B, N)
+    round: Tensor  # (B, N) int64: the round the message was computed in
 
 
 class Batch(NamedTuple):
@@ -103,6 +106,7 @@ class ReplayBuffer:
             self.held_have = torch.zeros(c, n, n, **b)
             self.held_fly = torch.zeros(c, n, n, **b)
             self.held_has = torch.zeros(c, n, **b)
+            self.held_round = torch.zeros(c, n, dtype=torch.int64, device=device)
             self.fields = self.fields + HELD_FIELDS
         self.pos = 0  # next write index
         self.size = 0  # filled entries

@@ -277,15 +277,23 @@ class SACLearner:
         sample and agent n, the helper's message for n recomputed with the current networks
         from what the helper held when it computed n's held message (``held``, see
         :mod:`agents.replay`), zeros where n held none. Gradients reach the message module and
-        the policy encoder through the embeddings of those observations."""
+        the policy encoder through the embeddings of those observations. Agents of a sample
+        whose messages came from the same round share their sources: each distinct set is
+        computed once (at high power all of a sample's agents share one)."""
         b, n = held.has.shape
-        src = held.obs.permute(2, 0, 1, 3).reshape(n, b * n, -1)  # (N_src, B * N_recv, obs)
+        key = (torch.arange(b, device=held.round.device)[:, None] * (int(held.round.max()) + 2)
+               + held.round + 1).reshape(-1)
+        uniq, inv = torch.unique(key, return_inverse=True)
+        pos = torch.arange(b * n, device=key.device)
+        first = torch.full((uniq.numel(),), b * n, dtype=pos.dtype).scatter_reduce(
+            0, inv, pos, "amin")
+        bs, ns = first // n, first % n
+        src = held.obs[bs, ns].transpose(0, 1)  # (N_src, U, obs): agent-major sets
         x = fused_mlp([self.agents.policy.encoder], src)
-        x = x * held.have.permute(2, 0, 1).reshape(n, b * n, 1).to(x.dtype)
-        fly = held.fly.permute(2, 0, 1).reshape(n, b * n)
-        m = self.message(("policy",), x, (False,), fly)  # row j: the message for UAV j
-        m = torch.diagonal(m.reshape(n, b, n, -1), dim1=0, dim2=2)  # (B, msg, N): j = n
-        m = m.permute(2, 0, 1)
+        x = x * held.have[bs, ns].transpose(0, 1)[..., None].to(x.dtype)
+        m = self.message(("policy",), x, (False,), held.fly[bs, ns].transpose(0, 1))
+        m = m.transpose(0, 1)[inv.view(b, n), torch.arange(n)[None, :]]  # (B, N, msg)
+        m = m.transpose(0, 1)
         return torch.where(held.has.transpose(0, 1)[..., None], m, torch.zeros_like(m))
 
     # ------------------------------------------------------------------ one update

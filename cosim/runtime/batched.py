@@ -157,6 +157,7 @@ class BatchedRound:
             self.msg_src_have = torch.zeros(E, N, N, dtype=torch.bool)
             self.msg_src_fly = torch.zeros(E, N, N, dtype=torch.bool)  # flying mask then
             self.msg_has = torch.zeros(E, N, dtype=torch.bool)  # holds a message at all
+            self.msg_round = torch.full((E, N), -1, dtype=torch.int64)  # computed in round
         self._zero_books(np.ones(E, dtype=bool))
 
     def _timed(self, payload_bits: int, header_bytes: int) -> int:
@@ -193,6 +194,7 @@ class BatchedRound:
             for t in (self.src_obs, self.src_have, self.msg_src_obs, self.msg_src_have,
                       self.msg_src_fly, self.msg_has):
                 t[m] = False if t.dtype == torch.bool else 0.0
+            self.msg_round[m] = -1
         if self.record and env_mask is None:
             self.phases = []
         return obs
@@ -277,6 +279,8 @@ class BatchedRound:
                                             self.msg_src_have)
             self.msg_src_fly = torch.where(got[..., None], flying[:, None], self.msg_src_fly)
             self.msg_has |= got
+            self.msg_round = torch.where(got, torch.from_numpy(self.rounds.copy())[:, None],
+                                         self.msg_round)
         link.settle("ul", ul, t_ul)
         link.settle("dl", dl, dl.t_end_s)
         return ul, dl, self._head()
@@ -321,7 +325,8 @@ class BatchedRound:
 
     # ------------------------------------------------------------------ checkpoints
     _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
-    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_has")
+    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_has",
+                "msg_round")
     _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
               "ul_power_dbm", "dl_power_dbm")
 
