@@ -54,10 +54,15 @@ class NStepWindow:
         at the step's start; ``done`` (E,): the episode ended in this step; ``arrived``: the
         agent arrived in this step). Returns ``(obs, act, rew, next_obs, active, arrived,
         steps)``, each ``(K, N, ...)`` for the K envs live at the oldest step, once n steps are
-        held; else None."""
+        held (followed by the oldest step's ``extra``); else None."""
         values = (obs, act, rew, next_obs, active, arrived, live, done)
         # copies: the world may update its state tensors in place at a reset
-        self.steps.append({k: v.clone() for k, v in zip(_STEP_FIELDS, values, strict=True)})
+        step = {k: v.clone() for k, v in zip(_STEP_FIELDS, values, strict=True)}
+        if duration is not None:
+            step["duration"] = duration.to(rew.dtype).clone()
+        for i, t in enumerate(extra):
+            step[f"extra{i}"] = t.clone()
+        self.steps.append(step)
         if len(self.steps) < self.n:
             return None
         out = self._oldest()
