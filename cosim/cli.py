@@ -169,6 +169,12 @@ def _refuse_conflicts(args) -> None:
     if args.policy and args.policy_dir:
         raise UserError("--policy", "cannot be combined with --policy-dir (one file for every "
                                     "cell, or one <method>.pt per method)", args.policy)
+    if args.engine == "batched":
+        for dest in ("processes", "listen", "listen_insecure", "wait_observers", "live"):
+            value = getattr(args, dest)
+            if value is not None and value is not False and value != []:
+                raise UserError(_flag(dest), "needs --engine cosim: --engine batched flies "
+                                             "no nodes and no transport")
     if args.transport == "direct":
         for dest in ("processes", "listen", "listen_insecure"):
             if getattr(args, dest):
@@ -321,7 +327,7 @@ def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
             options=options, trace=not args.no_trace, source=source, progress=not args.quiet,
             force=args.force, wait_observers=args.wait_observers or 0,
             wait_observers_timeout_s=args.wait_observers_timeout or 30.0,
-            memory_guard=not args.force, live=live)
+            memory_guard=not args.force, live=live, engine=args.engine)
     except ObserversMissing as exc:
         print(f"cosim run: error: {exc}", file=sys.stderr)
         return 1
@@ -330,7 +336,7 @@ def _run_single(args, scn: scn_mod.Scenario, source: str) -> int:
             live.close()
     print(f"cosim run: {len(results)} episode(s) -> {args.out} "
           f"(episodes.csv, messages.parquet, energy.csv, manifest.json, report.md"
-          + (", traces/" if not args.no_trace else "") + ")")
+          + (", traces/" if not args.no_trace and args.engine == "cosim" else "") + ")")
     return 0
 
 
@@ -351,7 +357,8 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
         raise UserError("--policy", "one file cannot serve several methods; use --policy-dir")
     options = {
         "episodes": args.episodes, "policy": args.policy, "policy_dir": args.policy_dir,
-        "trace": not args.no_trace, "runtime": {"transport": args.transport},
+        "trace": not args.no_trace and args.engine == "cosim",
+        "runtime": {"transport": args.transport}, "engine": args.engine,
         "source": source, "command": command_line(),
     }
     jobs = args.jobs if args.jobs is not None else max(1, (os.cpu_count() or 2))

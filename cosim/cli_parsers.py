@@ -44,6 +44,13 @@ def add_run_parser(sub, handler) -> None:
     g.add_argument("--policy-dir", default=None, metavar="DIR",
                    help="<method>.pt policy files to use instead of the shipped ones")
     g = p.add_argument_group("transport")
+    g.add_argument("--engine", choices=("cosim", "batched"), default="cosim",
+                   help="cosim: the co-simulation, one node per UAV and the helper exchanging "
+                        "bytes over a transport (default); batched: every episode of a "
+                        "configuration at once through the batched control round, no nodes, "
+                        "no bytes, no traces (the same episodes.csv, messages.parquet and "
+                        "energy.csv; bit for bit the co-simulation's on a deterministic "
+                        "channel): sweep fast, then check any cell with the co-simulation")
     g.add_argument("--transport", choices=("zenoh", "direct"), default="zenoh",
                    help="direct: call the nodes without zenoh (same physics; for comparisons)")
     g.add_argument("--processes", action="store_true",

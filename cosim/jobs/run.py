@@ -136,21 +136,26 @@ def _report(scn, rows: list[dict], manifest: dict) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict) -> None:
-    """Write every output file for the completed ``results`` (atomically, each)."""
+def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict,
+                  messages=None, energy=None) -> None:
+    """Write every output file for the completed ``results`` (atomically, each);
+    ``messages`` and ``energy``: those tables ready made (the batched engine), else from the
+    results' records."""
     import pandas as pd
 
     rows = [episode_row(scn, r, manifest["transport"]) for r in results]
     write_csv_atomic(pd.DataFrame(rows, columns=list(EPISODE_COLUMNS)), out / "episodes.csv")
-    msg_rows = [{**rec, "episode": r.index} for r in results for rec in r.records]
-    frame = pd.DataFrame(msg_rows, columns=[*LINK_FIELDS, "episode"])
-    for c in LINK_NULLABLE_FLOAT_FIELDS:
-        frame[c] = pd.to_numeric(frame[c], errors="coerce").astype("float64")
-    write_parquet_atomic(frame, out / "messages.parquet", index=False)
-    energy = [row for r in results for row in _energy_rows(r)]
-    write_csv_atomic(pd.DataFrame(energy, columns=["episode", "uav", "direction", "energy_j",
-                                                   "transfers", "airtime_s"]),
-                     out / "energy.csv")
+    if messages is None:
+        msg_rows = [{**rec, "episode": r.index} for r in results for rec in r.records]
+        messages = pd.DataFrame(msg_rows, columns=[*LINK_FIELDS, "episode"])
+        for c in LINK_NULLABLE_FLOAT_FIELDS:
+            messages[c] = pd.to_numeric(messages[c], errors="coerce").astype("float64")
+    write_parquet_atomic(messages, out / "messages.parquet", index=False)
+    if energy is None:
+        energy = pd.DataFrame([row for r in results for row in _energy_rows(r)],
+                              columns=["episode", "uav", "direction", "energy_j", "transfers",
+                                       "airtime_s"])
+    write_csv_atomic(energy, out / "energy.csv")
     manifest = {**manifest, "episodes_completed": len(results),
                 "episode_seeds": [r.seed for r in results]}
     write_json_atomic(out / "manifest.json", manifest)
@@ -205,7 +210,7 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
                  source: str = "", on_round=None, force: bool = False,
                  policy_option: str = "--policy", wait_observers: int = 0,
                  wait_observers_timeout_s: float = 30.0, memory_guard: bool = True,
-                 live=None) -> list[EpisodeResult]:
+                 live=None, engine: str = "cosim") -> list[EpisodeResult]:
     """Run ``episodes`` episodes of ``scn`` (its base configuration) and write ``out``.
 
     ``on_round(RoundInfo)`` is called after every round (after the progress bar). A
@@ -219,8 +224,13 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
     ``options.processes`` the layout and the memory it is expected to take are printed first,
     and (``memory_guard``) a layout expected to exceed the machine's available memory is
     refused. ``live``: a :class:`cosim.trace.live.LiveView` that is handed every trace message
-    (and, with ``live.wait_s``, waited on for a subscriber before the first round)."""
+    (and, with ``live.wait_s``, waited on for a subscriber before the first round).
+    ``engine="batched"``: every episode at once through the batched round
+    (:mod:`cosim.jobs.run_batched`; no traces, no nodes)."""
     policy, ppath = load_policy(scn, policy_path, policy_option)
+    if engine == "batched":
+        return _run_batched(scn, Path(out), policy, ppath, episodes, command, progress, source,
+                            force, on_round)
     options = options or RuntimeOptions()
     if options.processes:
         if scn.control.compute == "measured":
@@ -284,6 +294,51 @@ def run_scenario(scn, out: Path, *, episodes: int | None = None, policy_path: st
         write_outputs(out, scn, results, manifest_now(interrupted))
     if interrupted:
         raise KeyboardInterrupt
+    mark_complete(out, {"episodes": len(results), "scenario_hash": scn.short_hash()})
+    return results
+
+
+def _run_batched(scn, out: Path, policy: Policy, ppath: Path, episodes: int | None,
+                 command, progress: bool, source: str, force: bool,
+                 on_round) -> list[EpisodeResult]:
+    """``cosim run --engine batched`` (:mod:`cosim.jobs.run_batched`): the same outputs but
+    the traces, written once every episode is done."""
+    from cosim.jobs.run_batched import energy_frame, fly_batched, messages_frame
+    from cosim.runtime.batched import refusal
+
+    problem = refusal(scn)
+    if problem is not None:
+        raise problem
+    episodes = int(scn.evaluation.episodes if episodes is None else episodes)
+    if episodes < 1:
+        raise UserError("--episodes", "must be >= 1", episodes)
+    _refuse_unfinished(out, force)
+    out = claim_output_folder(out, force=force)
+    started = datetime.now(timezone.utc)
+    t0 = time.perf_counter()
+    bar = RunProgress(episodes, scn.world.horizon_s, enabled=progress)
+    done_before = [0]
+
+    def tick(done: int) -> None:  # the bar counts finished episodes
+        for e in range(done_before[0], done):
+            bar.episode_done(e)
+        done_before[0] = done
+
+    with bar:
+        results, rnd = fly_batched(scn, policy, episodes, on_round=tick)
+    if on_round is not None:  # a sweep worker counts finished episodes from the last round
+        from cosim.runtime.options import RoundInfo
+
+        for r in results:
+            on_round(RoundInfo(r.index, r.rounds - 1, r.sim_time_s, float("nan"), 0.0, 0.0,
+                               True, 0.0))
+    manifest = run_manifest(
+        scn, source=source, policy=policy, policy_path=ppath, episodes=episodes,
+        transport="batched", listen=[], trace=False, command=command, started=started,
+        wall_time_s=time.perf_counter() - t0, interrupted=False, run_id=None)
+    manifest["engine"] = "batched"
+    write_outputs(out, scn, results, manifest, messages=messages_frame(rnd),
+                  energy=energy_frame(rnd, results))
     mark_complete(out, {"episodes": len(results), "scenario_hash": scn.short_hash()})
     return results
 

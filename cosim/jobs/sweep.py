@@ -127,7 +127,7 @@ def run_cell_payload(payload: dict[str, Any], progress: Any = None) -> dict[str,
             scn, work, episodes=payload.get("episodes"), policy_path=policy,
             options=RuntimeOptions(**payload.get("runtime", {})), trace=payload.get("trace", True),
             command=payload.get("command"), progress=False, source=payload.get("source", ""),
-            on_round=on_round, policy_option=option,
+            on_round=on_round, policy_option=option, engine=payload.get("engine", "cosim"),
         )
         files = {
             str(p.relative_to(work)): p.read_bytes() for p in sorted(work.rglob("*")) if p.is_file()
@@ -310,7 +310,8 @@ def _check_policy_dir(folder: str, cells: list[Cell]) -> None:
 
 # what the flags that set the cells' options are called, for --resume's refusal
 _OPTION_FLAGS = {"episodes": "--episodes", "policy": "--policy", "policy_dir": "--policy-dir",
-                 "trace": "--no-trace", "runtime.transport": "--transport"}
+                 "trace": "--no-trace", "runtime.transport": "--transport",
+                 "engine": "--engine"}
 
 
 def _refuse_other_configuration(out: Path, scn: scn_mod.Scenario, options: dict[str, Any],

@@ -133,8 +133,15 @@ class BatchedRound:
         self.radio = self.agents.msg_dim > 0
         d, md = self.agents.embed_dim, self.agents.msg_dim
         shape = Method.parse(policy.method).message_shape(self.N, md, d)
-        self.ul_bits = self._timed(d * 32, wire.header_size(1))
-        self.dl_bits = self._timed(math.prod(shape) * 32, wire.header_size(len(shape)))
+        # what each frame would carry on the wire: the payload (what the paper counts) and
+        # the header (cosim.net.wire), and the bits the links time of them
+        self.ul_payload_bits, self.ul_header_bits = d * 32, 8 * wire.header_size(1)
+        self.dl_payload_bits = math.prod(shape) * 32
+        self.dl_header_bits = 8 * wire.header_size(len(shape))
+        self.ul_bits = self._timed(self.ul_payload_bits, self.ul_header_bits)
+        self.dl_bits = self._timed(self.dl_payload_bits, self.dl_header_bits)
+        self.cap_s = {"ul": float(radio.uplink.max_delay_s),
+                      "dl": float(radio.downlink.max_delay_s)}
         self.ul_power_dbm = np.full(self.E, float(radio.uplink.power_dbm))
         self.dl_power_dbm = np.full(self.E, float(radio.downlink.power_dbm))
         c = scenario.control
@@ -160,9 +167,9 @@ class BatchedRound:
             self.msg_round = torch.full((E, N), -1, dtype=torch.int64)  # computed in round
         self._zero_books(np.ones(E, dtype=bool))
 
-    def _timed(self, payload_bits: int, header_bytes: int) -> int:
+    def _timed(self, payload_bits: int, header_bits: int) -> int:
         if self.scn.radio.timed_bits == "payload+header":
-            return payload_bits + 8 * header_bytes
+            return payload_bits + header_bits
         return payload_bits
 
     def _zero_books(self, envs: np.ndarray) -> None:
@@ -253,9 +260,9 @@ class BatchedRound:
     def _radio_phases(self, pos, f, flying, obs, x, t_k):
         """Steps 2-4: the uplink phase, the helper, the downlink phase; returns (UL phase,
         DL phase, what the heads read)."""
-        scn, link = self.scn, self.link
-        ul = link.phase("ul", pos, f, self.ul_bits, self.ul_power_dbm,
-                        float(scn.radio.uplink.max_delay_s), t_k, t_k)
+        link = self.link
+        ul = link.phase("ul", pos, f, self.ul_bits, self.ul_power_dbm, self.cap_s["ul"], t_k,
+                        t_k)
         t_ul = ul.t_end_s
         got_ul = torch.from_numpy(ul.delivered)
         self.x_held = torch.where(got_ul[..., None], x, self.x_held)
@@ -266,8 +273,8 @@ class BatchedRound:
         t_dl0 = t_ul + self.helper_s
         if self.helper_s > 0.0:
             link.advance_to(t_dl0)
-        dl = link.phase("dl", pos, f, self.dl_bits, self.dl_power_dbm,
-                        float(scn.radio.downlink.max_delay_s), t_dl0, t_ul)
+        dl = link.phase("dl", pos, f, self.dl_bits, self.dl_power_dbm, self.cap_s["dl"], t_dl0,
+                        t_ul)
         got = torch.from_numpy(dl.delivered)
         self.m_held = torch.where(got[..., None], m, self.m_held)
         self.m_first = torch.where((got & ~self.has_first)[..., None], m, self.m_first)
