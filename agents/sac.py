@@ -93,7 +93,8 @@ class SACConfig:
     that the policy entropy approaches ``target_entropy``, default ``-act_dim``; initial value
     ``init_entropy``). ``absorbing_value``: the value of the goal state, r_g / (1 - gamma);
     ``None`` treats arrival as terminal with value 0 (for comparison only). ``lr`` for every
-    network and message module, ``alpha_lr`` for log_lambda (default ``lr``).
+    network and message module, ``alpha_lr`` for log_lambda (default ``lr``), ``actor_lr``
+    for the actor and the message module it reads (default ``lr``).
     """
 
     gamma: float = 0.99
@@ -104,6 +105,7 @@ class SACConfig:
     target_entropy: float | None = None
     init_entropy: float = 1.0
     absorbing_value: float | None = None
+    actor_lr: float | None = None  # the actor and its message module (None: lr)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gamma <= 1.0:
@@ -112,6 +114,8 @@ class SACConfig:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         if not self.lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.actor_lr is not None and not self.actor_lr > 0:
+            raise ValueError(f"actor_lr must be > 0, got {self.actor_lr}")
         if self.alpha_lr is not None and not self.alpha_lr > 0:
             raise ValueError(f"alpha_lr must be > 0, got {self.alpha_lr}")
         if isinstance(self.entropy, str):
@@ -205,6 +209,7 @@ class SACLearner:
         message_params: Iterable[nn.Parameter],
         config: SACConfig,
         generator: torch.Generator | None = None,
+        actor_message_params: Iterable[nn.Parameter] = (),
     ):
         self.agents = agents
         self.message = message
@@ -225,6 +230,13 @@ class SACLearner:
         )
         net_params = list(agents.kind_parameters()) + self.message_params
         groups: list[dict[str, Any]] = [{"params": net_params, "lr": config.lr}]
+        if config.actor_lr is not None:  # fine-tuning: the actor moves slower than the critics
+            actor = {id(p) for p in agents.kind_parameters("policy")}
+            actor |= {id(p) for p in actor_message_params}
+            groups = [{"params": [p for p in net_params if id(p) not in actor],
+                       "lr": config.lr},
+                      {"params": [p for p in net_params if id(p) in actor],
+                       "lr": config.actor_lr}]
         if config.auto_entropy:
             groups.append({"params": [self.log_alpha], "lr": config.alpha_lr or config.lr})
         self.optimizer = adam(groups, config.lr)

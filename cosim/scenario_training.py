@@ -94,6 +94,11 @@ class TrainingConfig(Section):
         0, description="the first updates train the critics only (the actor and its message "
         "module held): a warm start from a policy file brings an actor but no critics"
     )
+    actor_lr: Annotated[Positive | None, NO_BOOL] = Field(
+        None, description="Adam learning rate of the actor and its message module (None: lr); "
+        "fine-tuning a trained actor against critics learnt anew wants it smaller: at lr the "
+        "actor runs ahead of the critics and exploits their errors"
+    )
     warmup_actions: Literal["uniform", "policy"] = Field(
         "uniform", description="actions of the warmup_steps: uniform random, or the policy's "
         "own (sampled; for a warm start that should not forget what it flies)"
@@ -122,4 +127,4 @@ class TrainingConfig(Section):
 
 _RADIO_TRAINING_DEFAULTS = {"channel": "perfect", "downlink_power_dbm": None,
                             "uplink_power_dbm": None, "critic_only_updates": 0,
-                            "warmup_actions": "uniform"}
+                            "warmup_actions": "uniform", "actor_lr": None}

@@ -150,7 +150,12 @@ training:                # as the paper scenario unless said
                          # training.init_from=cosim/policies/crossing/M.pt): its warm-up is
                          # flown by that policy, not at random
   critic_only_updates: 1500  # [ours] a policy file brings no critics: they learn first, the
-                         # actor waits
+                         # actor waits (with 5-step targets their values level off by then)
+  actor_lr: 5.0e-5       # [ours] and then moves slowly: at lr 1e-3 the fine-tuned actors fell
+                         # to 0-20 % arrivals within 100 updates, exploiting critics that had
+                         # seen only the trained policy's own actions
+  n_step: 5              # [ours] 5-step targets: the critics of a one-step start had not
+                         # levelled off after 1500 updates
 
 evaluation:
   episodes: 10

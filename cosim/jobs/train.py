@@ -149,6 +149,7 @@ def _sac_config(scn: Scenario) -> SACConfig:
         init_entropy=float(t.entropy_init),
         alpha_lr=None if t.entropy_lr is None else float(t.entropy_lr),
         absorbing_value=absorbing,
+        actor_lr=None if t.actor_lr is None else float(t.actor_lr),
     )
 
 
@@ -190,6 +191,7 @@ class Trainer:
             self.policy.helper.parameters(),
             self.config,
             generator=_generator(self.seed, "learner"),
+            actor_message_params=self.policy.helper["policy"].parameters(),
         )
         # the emulated radio: rounds of different length (a per-transition discount) and the
         # sources of the messages acted on
