@@ -17,6 +17,14 @@ other processes on a shared machine hits all alike; the best window is reported,
 median beside it.
 
     python benchmarks/bench_train.py [--threads 2] [--batch 256] [--methods vanilla mha3 ...]
+
+``--channels``: the whole training loop (:class:`cosim.jobs.train.Trainer`: one batched env
+step and its update, what ``cosim train`` repeats) under ``training.channel: perfect`` and
+``emulated`` in one run, interleaved windows, on the scenario given (its training section:
+batch, E, n-step); prints updates/s of both and their ratio per method:
+
+    python benchmarks/bench_train.py --channels --scenario scenarios/crossing_radio.yaml \
+        --threads 1 --methods isha3 vanilla
 """
 
 from __future__ import annotations
@@ -113,6 +121,46 @@ def peak_gflops() -> float:
     return best
 
 
+def channels(args) -> None:
+    """``--channels``: the training loop under both channels (module docstring)."""
+    import tempfile
+
+    from cosim.jobs.train import Trainer
+
+    trainers = {}
+    for m in args.methods:
+        for ch in ("perfect", "emulated"):
+            extra = ["training.downlink_power_dbm=null"] if ch == "perfect" else []
+            scn = scn_mod.load(args.scenario or scn_mod.builtin_path("paper"),
+                               args.set + [f"training.channel={ch}", "training.warmup_steps=0",
+                                           "training.critic_only_updates=0"] + extra)
+            tr = Trainer(scn, m, tempfile.mkdtemp(prefix="bench-train-"), seed=0,
+                         threads=args.threads)
+
+            def step(tr=tr):
+                tr._launch(10**9)
+                tr._step()
+            for _ in range(max(8, scn.training.batch_size // scn.training.n_envs + 2)):
+                step()  # fill the buffer past one batch
+            trainers[(m, ch)] = step
+    rates: dict = {k: [] for k in trainers}
+    for k, fn in trainers.items():
+        rate(fn, 0.5)
+    for _ in range(args.windows):
+        for k, fn in trainers.items():
+            rates[k].append(rate(fn, args.seconds))
+    print(f"torch {torch.__version__}, {args.threads} thread(s); scenario "
+          f"{args.scenario or 'paper'}; the training loop (one env step and one update)")
+    print(f"{'method':8} {'perfect upd/s':>14} {'emulated upd/s':>15} {'ratio':>6} "
+          f"{'(median ratio)':>15}")
+    for m in args.methods:
+        p, e = rates[(m, "perfect")], rates[(m, "emulated")]
+        pairs = [b / a for a, b in zip(p, e, strict=True)]
+        print(f"{m:8} {statistics.median(p):14.2f} {statistics.median(e):15.2f} "
+              f"{statistics.median(e) / statistics.median(p):6.2f} "
+              f"{statistics.median(pairs):15.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads (2)")
@@ -124,7 +172,12 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=5, help="windows per method and metric (5)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a dotted scenario key, e.g. training.share_parameters=true")
+    ap.add_argument("--channels", action="store_true",
+                    help="the training loop under the perfect and the emulated channel")
     args = ap.parse_args()
+    if args.channels:
+        keep_freed_memory()
+        return channels(args)
 
     torch.set_num_threads(args.threads)
     keep_freed_memory()
