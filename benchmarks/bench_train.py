@@ -144,7 +144,7 @@ def channels(args) -> None:
                 step()  # fill the buffer past one batch
             trainers[(m, ch)] = step
     rates: dict = {k: [] for k in trainers}
-    for k, fn in trainers.items():
+    for fn in trainers.values():
         rate(fn, 0.5)
     for _ in range(args.windows):
         for k, fn in trainers.items():

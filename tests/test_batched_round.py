@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from conftest import ROOT
 
 from cosim import scenario as S
 from cosim.cli import main
@@ -24,8 +25,6 @@ from cosim.jobs.run import RuntimeOptions, run_scenario
 from cosim.plant.world import World
 from cosim.runtime.batched import BatchedRound
 from cosim.runtime.options import episode_seed
-
-from conftest import ROOT
 
 CROSSING = ROOT / "scenarios" / "crossing.yaml"
 PAPER = ROOT / "scenarios" / "paper.yaml"

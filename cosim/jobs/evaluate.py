@@ -7,12 +7,12 @@ message delivered at once. ``channel="emulated"``: every round through the batch
 round with the scenario's radio (:class:`cosim.runtime.batched.BatchedRound`: the
 co-simulation's timing, many episodes at once; ``cosim run`` flies the nodes over zenoh).
 The starts are the same under both channels; the wind draws follow each episode's sub-steps,
-so under the emulated channel they differ between policies after the first round. Actions are deterministic
-(the mode of each actor's Gaussian, squashed). Start configurations and wind come from a
-generator seeded with ``seed + EVAL_SEED_OFFSET``, a stream training never uses (training
-derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.jobs.train`, and selects its
-best checkpoint on ``seed + VALIDATION_SEED_OFFSET``), so the starts are held out: continuous
-random positions, neither trained on nor used for model selection.
+so under the emulated channel they differ between policies after the first round. Actions are
+deterministic (the mode of each actor's Gaussian, squashed). Start configurations and wind
+come from a generator seeded with ``seed + EVAL_SEED_OFFSET``, a stream training never uses
+(training derives its generators as ``seed * 1000 + 1..4``, see :mod:`cosim.jobs.train`, and
+selects its best checkpoint on ``seed + VALIDATION_SEED_OFFSET``), so the starts are held
+out: continuous random positions, neither trained on nor used for model selection.
 
 Value of communication (DESIGN.md): ``messages`` replaces what every agent's head reads:
 

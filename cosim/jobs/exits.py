@@ -19,8 +19,8 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["Terminated", "exit_status", "os_error_line", "sigterm_as_interrupt",
-           "stop_exception", "stop_line"]
+__all__ = ["HardAbort", "Terminated", "exit_status", "install_stop_handlers", "os_error_line",
+           "restore_handlers", "sigterm_as_interrupt", "stop_exception", "stop_line"]
 
 
 class Terminated(KeyboardInterrupt):
@@ -74,3 +74,31 @@ def os_error_line(exc: OSError, out: str | None = None) -> str:
     what = exc.strerror or str(exc) or type(exc).__name__
     code = f" ({errno.errorcode[exc.errno]})" if exc.errno in errno.errorcode else ""
     return f"{where}: {what}{code}" if where else f"{what}{code}"
+
+
+# ---------------------------------------------------------------------------- training stops
+class HardAbort(KeyboardInterrupt):
+    """A second Ctrl-C (or SIGTERM): abort now, without a checkpoint."""
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def install_stop_handlers(trainer) -> dict[int, Any] | None:
+    """A training's stops: the first Ctrl-C or SIGTERM asks ``trainer`` to stop cleanly at the
+    end of its env step (``trainer.request_stop``); a second aborts at once."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum: int, frame: Any) -> None:
+        if trainer._stop:
+            raise HardAbort
+        trainer.request_stop(signum)
+
+    return {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
+
+
+def restore_handlers(old: dict[int, Any] | None) -> None:
+    for sig, handler in (old or {}).items():
+        with contextlib.suppress(ValueError, TypeError):
+            signal.signal(sig, handler)

@@ -316,7 +316,7 @@ def write_report(
           f"{len(ep)} episodes in {ep['cell'].nunique()} cell(s); methods: "
           f"{', '.join(_methods(ep))}"
           + (f"; message ablations: {', '.join(data.ablations)}" if cosim_abl else "") + ".",
-          "", "## Headline", "", _md_table(head), ""]
+          "", _engine_line(ep), "", "## Headline", "", _md_table(head), ""]
     if table1:
         md += ["## Table 1 (model size, bits per round)", "",
                "`none` has no helper and no radio: nothing is sent either way; the paper has no "
@@ -332,6 +332,18 @@ def write_report(
     write_text_atomic(md_path, text)
     write_text_atomic(data.root / "report.html", _html(text, data.root))
     return md_path
+
+
+def _engine_line(ep: pd.DataFrame) -> str:
+    """Which channel produced the run's numbers: the co-simulation over a transport, or the
+    batched round (``cosim run --engine batched``); both fly the emulated radio."""
+    kinds = sorted(set(ep["transport"].astype(str))) if "transport" in ep.columns else []
+    said = [("the batched control round (`--engine batched`: the co-simulation's timing, "
+             "no nodes)" if k == "batched" else f"the co-simulation (transport {k})")
+            for k in kinds]
+    return ("Every number of the headline, the figures and the tables below but the value of "
+            "communication comes from the emulated radio, flown by " + " and ".join(said)
+            + "." if said else "")
 
 
 def _html(markdown: str, root: Path) -> str:

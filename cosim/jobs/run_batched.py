@@ -78,7 +78,7 @@ def messages_frame(rnd: BatchedRound) -> pd.DataFrame:
     episode, in the co-simulation's order (episode, round, uplinks then downlinks, UAV)."""
     cols: dict[str, list] = {name: [] for name in (*LINK_FIELDS, "episode")}
     n_rows = 0
-    for k, _live, ul, dl, t_k, switch, _interval in rnd.phases:
+    for k, _live, ul, dl, _t_k, switch, _interval in rnd.phases:
         for direction, ph in (("ul", ul), ("dl", dl)):
             if ph is None:
                 continue

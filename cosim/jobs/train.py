@@ -7,12 +7,14 @@ control interval ``control.training_interval_s`` (0.1 s), every message delivere
 ``training.channel: emulated``: every env step is one batched control round with the
 scenario's radio (:mod:`cosim.jobs.radio_training`: the delays, stale messages, emergent
 intervals and late action switches the co-simulation flies with, the discount per simulated
-second, link budgets drawn per episode). An environment whose episode ends (every UAV arrived, or the horizon) starts
-the next episode at the following step, until ``--episodes`` episodes were started; the
-episode counter counts finished episodes. After every batched env step the learner makes
-``training.updates_per_step`` updates of ``training.batch_size`` joint transitions (once
-``training.warmup_steps`` transitions, collected with uniform random actions, are in the
-buffer). A transition is stored for every environment that was live at the start of the step.
+second, link budgets drawn per episode). An environment whose episode ends (every UAV
+arrived, or the horizon) starts the next episode at the following step, until
+``--episodes`` episodes were started; the episode counter counts finished episodes. After
+every batched env step the learner makes ``training.updates_per_step`` updates of
+``training.batch_size`` joint transitions (once ``training.warmup_steps`` transitions,
+collected with uniform random actions or the policy's own, ``training.warmup_actions``, are
+in the buffer; the first ``training.critic_only_updates`` train the critics only). A
+transition is stored for every environment that was live at the start of the step.
 
 Outputs in DIR:
 
@@ -45,10 +47,8 @@ and the learner's re-sampled actions from four generators derived from ``seed``.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -77,7 +77,12 @@ from cosim.jobs.checkpoint import (  # noqa: F401  (re-exported: the training fi
     plot_curves,
     training_hash,
 )
-from cosim.jobs.exits import stop_exception
+from cosim.jobs.exits import (
+    HardAbort,
+    install_stop_handlers,
+    restore_handlers,
+    stop_exception,
+)
 from cosim.jobs.progress import TrainingProgress
 from cosim.jobs.radio_training import RadioSteps
 from cosim.plant.world import World
@@ -339,7 +344,7 @@ class Trainer:
         every = int(self.scn.training.checkpoint_every)
         resume_every_s = 60.0 * float(self.scn.training.resume_every_min)
         display = TrainingProgress(self, episodes, progress)
-        old_handlers = _install_stop_handlers(self)
+        old_handlers = install_stop_handlers(self)
         t_last = time.perf_counter()
         try:
             with display:
@@ -369,11 +374,11 @@ class Trainer:
         except KeyboardInterrupt as exc:
             # a clean stop (end of an env step) is saved; a hard abort may have hit the middle
             # of a step, so the last periodic checkpoint stands
-            if self._stop and not isinstance(exc, _HardAbort):
+            if self._stop and not isinstance(exc, HardAbort):
                 self.save(validate=False)
             raise
         finally:
-            _restore_handlers(old_handlers)
+            restore_handlers(old_handlers)
         return self.summary()
 
     def summary(self) -> dict[str, Any]:
@@ -413,34 +418,6 @@ class Trainer:
 
     def write_manifest(self, command: list[str], resumed: bool) -> None:
         checkpoint.write_manifest(self, command, resumed)
-
-
-class _HardAbort(KeyboardInterrupt):
-    """A second Ctrl-C (or SIGTERM): abort now, without a checkpoint."""
-
-
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-def _install_stop_handlers(trainer: Trainer) -> dict[int, Any] | None:
-    """First Ctrl-C or SIGTERM: stop cleanly at the end of the env step; second: abort."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def handler(signum: int, frame: Any) -> None:
-        if trainer._stop:
-            raise _HardAbort
-        trainer.request_stop(signum)
-
-    return {sig: signal.signal(sig, handler) for sig in _STOP_SIGNALS}
-
-
-def _restore_handlers(old: dict[int, Any] | None) -> None:
-    for sig, handler in (old or {}).items():
-        with contextlib.suppress(ValueError, TypeError):
-            signal.signal(sig, handler)
 
 
 # ---------------------------------------------------------------------------- entry point

@@ -363,8 +363,8 @@ class World:
         return newly
 
     def _land(
-        self, i: int, h: float | torch.Tensor, moving: torch.Tensor, p: torch.Tensor, v: torch.Tensor,
-        p1: torch.Tensor, v1: torch.Tensor,
+        self, i: int, h: float | torch.Tensor, moving: torch.Tensor, p: torch.Tensor,
+        v: torch.Tensor, p1: torch.Tensor, v1: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Arrivals of the ``moving`` UAVs in sub-step ``i`` (:func:`enter_disc`) and their
         arrival times. Returns ``(p1, v1, newly arrived)``."""

@@ -43,10 +43,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from agents.node import StackedActor
 from cosim.errors import UserError
 from cosim.link.batched import BatchedLink, Phase, unsupported
 from cosim.net import wire
-from agents.node import StackedActor
 from cosim.plant.world import World
 from helper.method import Method
 
@@ -105,9 +105,10 @@ class BatchedRound:
     environment at a time, as the helper node calls it), so that the round reproduces the
     co-simulation bit for bit; float32 results of a matrix product depend on the batch's
     shape in both numpy and torch (last bits), and an episode amplifies them. Without it the
-    networks run as one batch (training; the results agree to float32 rounding). ``record``: keep every round's phases for
-    :meth:`records` (``cosim run --engine batched``). ``track_sources``: keep what each held
-    message was computed from (training). ``channel_rng``: the random channels' draws.
+    networks run as one batch (training; the results agree to float32 rounding). ``record``:
+    keep every round's phases (:attr:`phases`, for ``cosim run --engine batched``).
+    ``track_sources``: keep what each held message was computed from (training).
+    ``channel_rng``: the random channels' draws.
     The link budgets :attr:`ul_power_dbm` and :attr:`dl_power_dbm` (E,) start at the
     scenario's and may be set per environment (training's distribution over budgets).
     """
