@@ -244,7 +244,7 @@ def test_replay_ring_and_state():
     g1, g2 = torch.Generator().manual_seed(4), torch.Generator().manual_seed(4)
     a, b = buf.sample(6, g1), other.sample(6, g2)
     assert a.steps is None and b.steps is None  # one-step transitions
-    for x, y in zip(a[:-1], b[:-1], strict=True):
+    for x, y in zip(a[:6], b[:6], strict=True):  # the fields without steps and held
         assert torch.equal(x, y)
     with pytest.raises(ValueError, match="empty"):
         ReplayBuffer(3, 2, 4, 2).sample(1)

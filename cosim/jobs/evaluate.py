@@ -298,10 +298,10 @@ def evaluate(
 
 def _policy_for(scn: Scenario, method: str, path: str | None, option: str) -> Policy:
     policy = load_shipped(method, scn.name) if path is None else Policy.load(path, option)
-    if policy.method != method:
-        raise UserError(option if path is not None else "--method",
-                        f"the policy file holds a {policy.method!r} policy, not {method!r}",
-                        path or method)
+    if policy.method != method:  # --policy: the method asked is the mistake, as before
+        key = "--method" if option == "--policy" else option
+        raise UserError(key, f"the policy file holds a {policy.method!r} policy",
+                        method if key == "--method" else path)
     return policy
 
 
