@@ -94,7 +94,11 @@ class SACConfig:
     ``init_entropy``). ``absorbing_value``: the value of the goal state, r_g / (1 - gamma);
     ``None`` treats arrival as terminal with value 0 (for comparison only). ``lr`` for every
     network and message module, ``alpha_lr`` for log_lambda (default ``lr``), ``actor_lr``
-    for the actor and the message module it reads (default ``lr``).
+    for the actor and the message module it reads (default ``lr``). ``anchor_weight``: with
+    an anchor (:meth:`SACLearner.set_anchor`, the policy a fine-tuning started from), the
+    policy loss adds ``anchor_weight * mean|Q| * |tanh(mu) - tanh(mu_anchor)|^2`` on the
+    same inputs, so the actor leaves the anchor's actions only where the critics' gain is
+    worth it (TD3+BC's regulariser, scaled by the critics' magnitude as there).
     """
 
     gamma: float = 0.99
@@ -106,6 +110,7 @@ class SACConfig:
     init_entropy: float = 1.0
     absorbing_value: float | None = None
     actor_lr: float | None = None  # the actor and its message module (None: lr)
+    anchor_weight: float = 0.0  # pull towards the anchor policy's actions (0: none)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.gamma <= 1.0:
@@ -240,6 +245,7 @@ class SACLearner:
         if config.auto_entropy:
             groups.append({"params": [self.log_alpha], "lr": config.alpha_lr or config.lr})
         self.optimizer = adam(groups, config.lr)
+        self.anchor: tuple[SACAgents, MessageFn] | None = None
         self._fixed_alpha = (
             None
             if config.auto_entropy
@@ -284,7 +290,26 @@ class SACLearner:
     def _head_input(self, x: Tensor, m: Tensor) -> Tensor:
         return torch.cat((x, m), dim=-1) if m.shape[-1] else x
 
-    def _held_policy_messages(self, held: Held) -> Tensor:
+    def set_anchor(self, agents: SACAgents, message: MessageFn) -> None:
+        """The frozen policy (its actor in ``agents``, its message function) the actor is
+        pulled towards with ``config.anchor_weight``."""
+        for p in agents.parameters():
+            p.requires_grad_(False)
+        self.anchor = (agents, message)
+
+    @torch.no_grad()
+    def _anchor_means(self, obs: Tensor, held: Held | None, active: Tensor) -> Tensor:
+        """The anchor actor's pre-tanh means ``(N, B, act)`` on the batch's inputs (its own
+        embeddings and messages: the held ones recomputed with its own networks)."""
+        ag, msg = self.anchor
+        x = fused_mlp([ag.policy.encoder], obs)
+        m = (msg(("policy",), x, (True,), active) if held is None
+             else self._held_policy_messages(held, ag, msg))
+        return _last_layer(ag.policy, fused_mlp([ag.policy.head], self._head_input(x, m),
+                                                last=False)).chunk(2, dim=-1)[0]
+
+    def _held_policy_messages(self, held: Held, agents: SACAgents | None = None,
+                              message: MessageFn | None = None) -> Tensor:
         """The policy messages the agents acted on, agent-major ``(N, B, msg_dim)``: for each
         sample and agent n, the helper's message for n recomputed with the current networks
         from what the helper held when it computed n's held message (``held``, see
@@ -301,9 +326,10 @@ class SACLearner:
             0, inv, pos, "amin")
         bs, ns = first // n, first % n
         src = held.obs[bs, ns].transpose(0, 1)  # (N_src, U, obs): agent-major sets
-        x = fused_mlp([self.agents.policy.encoder], src)
+        agents, message = agents or self.agents, message or self.message
+        x = fused_mlp([agents.policy.encoder], src)
         x = x * held.have[bs, ns].transpose(0, 1)[..., None].to(x.dtype)
-        m = self.message(("policy",), x, (False,), held.fly[bs, ns].transpose(0, 1))
+        m = message(("policy",), x, (False,), held.fly[bs, ns].transpose(0, 1))
         m = m.transpose(0, 1)[inv.view(b, n), torch.arange(n)[None, :]]  # (B, N, msg)
         m = m.transpose(0, 1)
         return torch.where(held.has.transpose(0, 1)[..., None], m, torch.zeros_like(m))
@@ -377,6 +403,11 @@ class SACLearner:
         v_target = (q_pi_min - alpha * logp).detach()
         v_loss = 0.5 * (w * (v - v_target).square()).sum() / w_sum
         pi_loss = (w * (alpha * logp - q_pi_min)).sum() / w_sum
+        if self.anchor is not None and cfg.anchor_weight > 0 and train_actor:
+            ref = torch.tanh(self._anchor_means(obs, batch.held, active))
+            dev = (torch.tanh(mean) - ref).square().sum(-1)
+            scale = (w * q_pi_min.detach().abs()).sum() / w_sum
+            pi_loss = pi_loss + cfg.anchor_weight * scale * (w * dev).sum() / w_sum
         total = q_loss + v_loss + (pi_loss if train_actor else 0.0)
         mean_logp = (w * logp.detach()).sum() / w_sum
         if cfg.auto_entropy and train_actor:

@@ -99,6 +99,11 @@ class TrainingConfig(Section):
         "fine-tuning a trained actor against critics learnt anew wants it smaller: at lr the "
         "actor runs ahead of the critics and exploits their errors"
     )
+    anchor_weight: NonNegative = Field(
+        0.0, description="with training.init_from: pull the actor towards the actions of the "
+        "policy it started from, weight x mean|Q| x squared action difference (TD3+BC's "
+        "regulariser; 0: off); keeps a fine-tuning from exploiting critics learnt anew"
+    )
     warmup_actions: Literal["uniform", "policy"] = Field(
         "uniform", description="actions of the warmup_steps: uniform random, or the policy's "
         "own (sampled; for a warm start that should not forget what it flies)"
@@ -127,4 +132,5 @@ class TrainingConfig(Section):
 
 _RADIO_TRAINING_DEFAULTS = {"channel": "perfect", "downlink_power_dbm": None,
                             "uplink_power_dbm": None, "critic_only_updates": 0,
-                            "warmup_actions": "uniform", "actor_lr": None}
+                            "warmup_actions": "uniform", "actor_lr": None,
+                            "anchor_weight": 0.0}

@@ -149,11 +149,14 @@ training:                # as the paper scenario unless said
   warmup_actions: policy # [ours] fine-tuning from a trained policy (--set
                          # training.init_from=cosim/policies/crossing/M.pt): its warm-up is
                          # flown by that policy, not at random
-  critic_only_updates: 1500  # [ours] a policy file brings no critics: they learn first, the
+  critic_only_updates: 1000  # [ours] a policy file brings no critics: they learn first, the
                          # actor waits (with 5-step targets their values level off by then)
-  actor_lr: 5.0e-5       # [ours] and then moves slowly: at lr 1e-3 the fine-tuned actors fell
-                         # to 0-20 % arrivals within 100 updates, exploiting critics that had
-                         # seen only the trained policy's own actions
+  actor_lr: 1.0e-4       # [ours] then the actor moves slower than the critics ...
+  anchor_weight: 0.25    # [ours] ... and is pulled towards the actions of the policy it
+                         # started from (TD3+BC's weight). Without the pull the fine-tuned
+                         # actors fell to 20-50 % arrivals within 300 updates even at lr 5e-5:
+                         # they exploited critics that had seen only the trained policy's
+                         # own actions
   n_step: 5              # [ours] 5-step targets: the critics of a one-step start had not
                          # levelled off after 1500 updates
 

@@ -173,6 +173,7 @@ def state_dict(tr) -> dict[str, Any]:
         "replay": tr.buffer.state_dict(),
         **({} if tr.window is None else {"nstep": tr.window.state_dict()}),
         **({} if tr.radio is None else {"radio": tr.radio.state_dict()}),
+        **({} if getattr(tr, "anchor", None) is None else {"anchor": tr.anchor.to_state()}),
         "generators": {k: g.get_state() for k, g in tr.gens.items()},
         "world": tr.world.state_dict(),
         "episodes": {
@@ -212,6 +213,8 @@ def load_state_dict(tr, state: dict[str, Any], source: str) -> None:
     tr.world.load_state_dict(state["world"])
     if tr.radio is not None:
         tr.radio.load_state_dict(state["radio"])
+    if "anchor" in state:
+        anchor_to_start(tr, state["anchor"])
     tr.episode = int(state["episode"])
     tr.env_steps = int(state["env_steps"])
     tr.wall_s = float(state["wall_s"])
@@ -288,6 +291,17 @@ def _warm_start_from_policy(tr, src: Path, state: dict[str, Any]) -> None:
         "method": other.method, "policy_file": True,
         "updates": int(other.meta.get("updates", 0) or 0),
     }
+
+
+def anchor_to_start(tr, state: dict[str, Any] | None = None) -> None:
+    """``training.anchor_weight``: the learner's anchor is the policy the training starts
+    from (a frozen copy; restored from ``state``, a checkpoint's anchor, on resume)."""
+    from helper.batched import StackedMessages
+
+    ref = Policy.from_state(state if state is not None else tr.policy.to_state(),
+                            "training anchor")
+    tr.anchor = ref
+    tr.learner.set_anchor(ref.agents, StackedMessages(ref.helper))
 
 
 def resume(tr) -> None:

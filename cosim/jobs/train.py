@@ -155,6 +155,7 @@ def _sac_config(scn: Scenario) -> SACConfig:
         alpha_lr=None if t.entropy_lr is None else float(t.entropy_lr),
         absorbing_value=absorbing,
         actor_lr=None if t.actor_lr is None else float(t.actor_lr),
+        anchor_weight=float(t.anchor_weight),
     )
 
 
@@ -201,6 +202,7 @@ class Trainer:
         # the emulated radio: rounds of different length (a per-transition discount) and the
         # sources of the messages acted on
         self.radio = RadioSteps(self) if t.channel == "emulated" else None
+        self.anchor: Policy | None = None  # training.anchor_weight: the policy started from
         self.buffer = ReplayBuffer(int(t.buffer_size), n, self.world_params.obs_dim, ACT_DIM,
                                    multi_step=t.n_step > 1 or self.radio is not None,
                                    held_messages=self.radio is not None)
@@ -451,6 +453,8 @@ def train(
                                  "choose another directory", str(out))
     elif scn.training.init_from is not None:
         checkpoint.warm_start(trainer, scn.training.init_from)
+        if scn.training.anchor_weight > 0:
+            checkpoint.anchor_to_start(trainer)
     trainer.write_manifest(command if command is not None else command_line(), resume)
     budget = None if time_budget_min is None else 60.0 * float(time_budget_min)
     return trainer.run(total, progress=progress, time_budget_s=budget)
