@@ -142,39 +142,35 @@ def _ks_statistic(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.mark.slow
-def test_random_channels_agree_in_distribution(tmp_path, smoke_policies):
-    """Probabilistic LoS and shadowing, drawn by each engine from its own generator: over 200
-    episodes each, the mean interval, the stale fractions, the collision risk and the travel
-    time agree (95 % intervals overlap), and the per-round intervals pass a two-sample KS
-    test at the 1 % level (critical distance 1.63 sqrt(2 / n) for n rounds each)."""
-    scn = S.from_dict(apply_overrides(S.parse_yaml((ROOT / "scenarios" / "smoke.yaml")
-                                                   .read_text()), {
-        "radio.los_model": "probabilistic", "radio.shadowing": True,
-        "radio.downlink.power_dbm": 20.0, "radio.uplink.power_dbm": 20.0, "sweep": {},
-        "world.horizon_s": 8.0}))
-    pol = str(smoke_policies / "mha3.pt")
-    scn = scn.model_copy(update={"method": "mha3"})
+def test_random_channels_agree_in_distribution(tmp_path):
+    """Shadowing (3 dB in LoS at 50 m), drawn by each engine from its own generator: the
+    shipped crossing ISHA_3 at N = 4 and 32 dBm, where about half the downlinks miss the cap
+    by the draw. Over 200 episodes each, the mean interval, the stale fractions, the
+    collision risk and the travel time agree (95 % intervals overlap), and the per-round
+    intervals pass a two-sample KS test at the 1 % level."""
+    scn = _scenario(CROSSING, method="isha3", **{
+        "radio.shadowing": True, "world.num_uavs": 4, "radio.downlink.power_dbm": 32.0})
     k = 200
-    run_scenario(scn, tmp_path / "d", episodes=k, trace=False, policy_path=pol,
+    run_scenario(scn, tmp_path / "d", episodes=k, trace=False,
                  options=RuntimeOptions(transport="direct"), progress=False)
-    run_scenario(scn, tmp_path / "b", episodes=k, trace=False, policy_path=pol,
-                 progress=False, engine="batched")
+    run_scenario(scn, tmp_path / "b", episodes=k, trace=False, progress=False,
+                 engine="batched")
     a, b = (pd.read_csv(tmp_path / x / "episodes.csv") for x in ("d", "b"))
     for col in ("mean_interval_s", "stale_ul_fraction", "stale_dl_fraction", "collision_risk",
                 "travel_time_mean_s"):
+        ha, hb = (1.96 * d[col].std(ddof=1) / np.sqrt(k) for d in (a, b))
         ma, mb = a[col].mean(), b[col].mean()
-        half = 1.96 * np.hypot(a[col].std(ddof=1) / np.sqrt(k), b[col].std(ddof=1) / np.sqrt(k))
-        assert abs(ma - mb) <= max(half, 1e-12), (col, ma, mb, half)
-    assert 0.1 < a["stale_dl_fraction"].mean() < 0.9  # the channel's draws decide deliveries
-    ia, ib = (pd.read_parquet(tmp_path / x / "messages.parquet") for x in ("d", "b"))
-    # the per-round interval: switch times of the downlinks give the DL phase; use the
-    # rounds' spacing, t_send of the uplinks, per episode
-    def intervals(ms):
+        assert ma - ha <= mb + hb and mb - hb <= ma + ha, (col, ma, mb, ha, hb)
+    assert 0.2 < a["stale_dl_fraction"].mean() < 0.8  # the draws decide the deliveries
+    assert a["collision_risk"].mean() > 0.0
+
+    def intervals(folder):
+        ms = pd.read_parquet(tmp_path / folder / "messages.parquet")
         ul = ms[ms.direction == "ul"].groupby(["episode", "round"]).t_send_s.first()
-        return ul.groupby(level=0).diff().dropna().to_numpy()
-    x, y = intervals(ia), intervals(ib)
-    n = min(len(x), len(y))
-    assert _ks_statistic(x, y) < 1.63 * np.sqrt(2.0 / n)
+        return ul.groupby(level=0).diff().dropna().to_numpy()  # t_k+1 - t_k
+
+    x, y = intervals("d"), intervals("b")
+    assert _ks_statistic(x, y) < 1.63 * np.sqrt((len(x) + len(y)) / (len(x) * len(y)))
 
 
 # ---------------------------------------------------------------------------- refusals

@@ -38,13 +38,18 @@ def fly_batched(scn, policy, episodes: int, on_round=None) -> tuple[list[Episode
     seeds = [episode_seed(scn.seed, e) for e in range(episodes)]
     rng = np.random.default_rng(np.random.SeedSequence([int(scn.seed), _CHANNEL_STREAM]))
     rnd = BatchedRound(scn, policy, episodes, exact=True, record=True, channel_rng=rng)
-    t0 = time.perf_counter()
-    rnd.reset([torch.Generator().manual_seed(s) for s in seeds])
-    while not bool(rnd.done.all()):
-        rnd.step()
-        if on_round is not None:
-            on_round(int(rnd.done.sum()))
-    wall = time.perf_counter() - t0
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the co-simulation's nodes: small ops, no thread hand-offs
+    try:
+        t0 = time.perf_counter()
+        rnd.reset([torch.Generator().manual_seed(s) for s in seeds])
+        while not bool(rnd.done.all()):
+            rnd.step()
+            if on_round is not None:
+                on_round(int(rnd.done.sum()))
+        wall = time.perf_counter() - t0
+    finally:
+        torch.set_num_threads(threads)
     metrics = rnd.world.metrics()
     per = np.maximum(rnd.flying_rounds, 1)
     intervals = _intervals(rnd)
