@@ -81,6 +81,39 @@ def _figure(df: pd.DataFrame, path: Path, none_risk: float | None = None) -> Non
     fig.savefig(path, dpi=110)
 
 
+def _ci(v) -> str:
+    return f"[{v[0]:+.4f}, {v[1]:+.4f}]"
+
+
+def tables(study: dict) -> str:
+    """The README's tables (markdown) from study.json."""
+    df = pd.DataFrame(study["rows"])
+    out = ["| method | DL (dBm) | starts | risk, radio-trained | risk, perfect-trained | "
+           "Δ risk [95 %] | ratio | arrived radio / perfect | travel (s) radio / perfect | "
+           "interval (s) radio / perfect | stale DL radio / perfect |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for _, r in df.sort_values(["method", "dl_power_dbm", "seed"]).iterrows():
+        lo, hi = r.d_collision_risk_ci95
+        sig = "**" if hi < 0 or lo > 0 else ""
+        out.append(
+            f"| {r.method} | {r.dl_power_dbm:g} | {'seed ' + str(r.seed)} | "
+            f"{r.radio_collision_risk:.4f} | {r.perfect_collision_risk:.4f} | "
+            f"{sig}{r.d_collision_risk:+.4f} {_ci(r.d_collision_risk_ci95)}{sig} | "
+            f"{r.risk_ratio:.2f} | {r.radio_arrived_fraction:.3f} / "
+            f"{r.perfect_arrived_fraction:.3f} | {r.radio_travel_time_mean_s:.2f} / "
+            f"{r.perfect_travel_time_mean_s:.2f} | {r.radio_mean_interval_s:.3f} / "
+            f"{r.perfect_mean_interval_s:.3f} | {r.radio_stale_dl_fraction:.2f} / "
+            f"{r.perfect_stale_dl_fraction:.2f} |")
+    out += ["", "| method | starts | risk with zero messages | zero / perfect | "
+                "Δ risk zero − perfect [95 %] |", "|---|---|---|---|---|"]
+    for key, v in study["value_at_48_dbm"].items():
+        m, seed = key.split("/")
+        out.append(f"| {m} | {seed} | {v['zero_risk']:.4f} | "
+                   f"{v['ratio_zero_over_perfect']:.2f} | {v['d_risk_zero_minus_perfect']:+.4f} "
+                   f"{_ci(v['d_risk_ci95'])} |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=200)
@@ -89,9 +122,14 @@ def main() -> None:
     ap.add_argument("--radio-dir", default=str(RADIO))
     ap.add_argument("--out", default=str(HERE))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--tables", action="store_true",
+                    help="print the README's tables from OUT/study.json and stop")
     args = ap.parse_args()
     set_threads(args.threads)
     out = Path(args.out)
+    if args.tables:
+        print(tables(json.loads((out / "study.json").read_text())))
+        return
     rows, value, t0 = [], {}, time.perf_counter()
     for m in args.methods:
         radio, perfect = str(Path(args.radio_dir) / f"{m}.pt"), str(PERFECT / f"{m}.pt")
