@@ -66,7 +66,9 @@ class TrainingConfig(Section):
         None, description="warm start: a training folder (or its checkpoint.pt) whose networks "
         "and entropy weight start this one (new optimizer and buffer). Message inputs start at "
         "zero unless the source's message is a prefix of this one (same method; ISHA_j into "
-        "ISHA_k, j <= k): then its modules and inputs carry over")
+        "ISHA_k, j <= k): then its modules and inputs carry over. Or a policy file of the "
+        "same method (e.g. a shipped one): its actor and the helper's policy module, the "
+        "critics fresh")
     threads: Annotated[int, Field(ge=0, le=1024), NO_BOOL] = Field(
         0, description="torch threads for training (0: every core this process may use)"
     )
@@ -101,7 +103,7 @@ class TrainingConfig(Section):
     )
     anchor_weight: NonNegative = Field(
         0.0, description="with training.init_from: pull the actor towards the actions of the "
-        "policy it started from, weight x mean|Q| x squared action difference (TD3+BC's "
+        "policy it started from, weight x mean(abs Q) x squared action difference (TD3+BC's "
         "regulariser; 0: off); keeps a fine-tuning from exploiting critics learnt anew"
     )
     warmup_actions: Literal["uniform", "policy"] = Field(
