@@ -57,7 +57,7 @@ def _figure(df: pd.DataFrame, path: Path, none_risk: float | None = None) -> Non
 
     panels = (("collision_risk", "collision risk"), ("travel_time_mean_s", "travel time (s)"),
               ("mean_interval_s", "control interval (s)"), ("energy_dl_j", "DL energy (J)"))
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4.2))
+    fig, axes = plt.subplots(1, 4, figsize=(17, 5.0))
     colors = dict(zip(METHODS, ("C0", "C1", "C2", "C3"), strict=True))
     base = df[df.seed == df.seed.min()]
     for ax, (key, label) in zip(axes, panels, strict=True):
@@ -74,10 +74,11 @@ def _figure(df: pd.DataFrame, path: Path, none_risk: float | None = None) -> Non
             ax.set_yscale("log")
         if key == "collision_risk" and none_risk is not None:
             ax.axhline(none_risk, color="k", lw=1, ls=":", label="none (no messages)")
-    axes[0].legend(fontsize=7, loc="upper right")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=8, frameon=False)
     fig.suptitle(f"crossing benchmark over the emulated radio: {int(base.episodes.iloc[0])} "
                  "held-out starts per point (both families on the same starts)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.13, 1, 1))
     fig.savefig(path, dpi=110)
 
 
