@@ -41,6 +41,7 @@ from cosim.schema_types import (
     PositiveInt,
     Section,
     keyed,
+    without_defaults,
 )
 from cosim.yaml_limits import load_text, read_file
 from helper.method import Method
@@ -196,12 +197,7 @@ class ControlConfig(Section):
 
     @model_serializer(mode="wrap")
     def _defaults_of_compute_left_out(self, handler):
-        # keys added later leave the configuration hashes of older scenarios alone
-        data = handler(self)
-        for key, default in _COMPUTE_DEFAULTS.items():
-            if isinstance(data, dict) and data.get(key) == default:
-                data.pop(key)
-        return data
+        return without_defaults(handler(self), _COMPUTE_DEFAULTS)
 
 
 _COMPUTE_DEFAULTS = {"compute": "none", "compute_helper_s": 0.0, "compute_agent_s": 0.0}

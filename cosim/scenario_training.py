@@ -16,6 +16,7 @@ from cosim.schema_types import (
     PositiveInt,
     Section,
     keyed,
+    without_defaults,
 )
 
 __all__ = ["TrainingConfig"]
@@ -124,12 +125,7 @@ class TrainingConfig(Section):
 
     @model_serializer(mode="wrap")
     def _defaults_of_radio_training_left_out(self, handler):
-        # keys added later leave the configuration hashes of older scenarios alone
-        data = handler(self)
-        for key, default in _RADIO_TRAINING_DEFAULTS.items():
-            if isinstance(data, dict) and data.get(key) == default:
-                data.pop(key)
-        return data
+        return without_defaults(handler(self), _RADIO_TRAINING_DEFAULTS)
 
 
 _RADIO_TRAINING_DEFAULTS = {"channel": "perfect", "downlink_power_dbm": None,

@@ -11,7 +11,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 from cosim.errors import short_repr
 
 __all__ = ["NO_BOOL", "NonNegative", "NonNegativeInt", "Point2", "Positive", "PositiveInt",
-           "Section", "KeyedError", "keyed"]
+           "Section", "KeyedError", "keyed", "without_defaults"]
 
 
 class KeyedError(ValueError):
@@ -20,6 +20,16 @@ class KeyedError(ValueError):
     def __init__(self, key: str, value: Any, reason: str):
         super().__init__(f"{key}: {reason} (got {short_repr(value)})")
         self.key, self.value, self.reason = key, value, reason
+
+
+def without_defaults(data: Any, defaults: dict[str, Any]) -> Any:
+    """``data`` (a section's serialized dict) without the keys that hold ``defaults``: keys
+    added to the schema later leave the configuration hashes of older scenarios alone."""
+    if isinstance(data, dict):
+        for key, default in defaults.items():
+            if key in data and data[key] == default:
+                data.pop(key)
+    return data
 
 
 def keyed(key: str, value: Any, reason: str) -> KeyedError:
