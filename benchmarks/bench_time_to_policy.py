@@ -5,9 +5,11 @@ Each method is trained with the real CLI, one method at a time (so they do not s
 cores), for at most ``--minutes``. The training validates every ``training.checkpoint_every``
 episodes (``validation.csv``); the benchmark watches that file and stops the training cleanly
 (SIGINT, as Ctrl-C) at the first validation that meets the bar, then checks the kept policy
-with ``cosim evaluate --episodes 50`` (other starts than the validation's). Reported per
-method: the training's own clock at that validation (it counts checkpoints and validations),
-the real time since launch (adds start-up), updates and episodes, and the evaluation.
+with ``cosim evaluate --episodes 50`` (other starts than the validation's; under the emulated
+channel for a training with ``--set training.channel=emulated``, which also validates under
+it). Reported per method: the training's own clock at that validation (it counts checkpoints
+and validations), the real time since launch (adds start-up), updates and episodes, and the
+evaluation.
 
     python benchmarks/bench_time_to_policy.py [--minutes 15] [--threads 2]
         [--methods vanilla mha3 isha3 isha1] [--scenario FILE] [--set KEY=VALUE ...]
@@ -85,8 +87,10 @@ def train_until_bar(args, method: str, out: Path) -> dict:
 
 
 def evaluate(args, method: str, policy: Path) -> dict:
+    # a policy trained under the radio is checked under the radio it was trained with
+    channel = "emulated" if "training.channel=emulated" in args.set else "perfect"
     cmd = [COSIM, "evaluate", args.scenario, "--method", method,
-           "--policy", str(policy), "--episodes", "50", "--json"] + [
+           "--policy", str(policy), "--episodes", "50", "--json", "--channel", channel] + [
         x for kv in args.set for x in ("--set", kv)]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True)
     return json.loads(out.stdout)
