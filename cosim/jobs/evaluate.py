@@ -279,6 +279,8 @@ def evaluate(
     if compare is not None and compare_policy is not None:
         raise UserError("--compare-policy", "compares two policies with the same messages; "
                         "it cannot be combined with --compare (an ablation)", compare_policy)
+    other = (None if compare_policy is None
+             else _policy_for(scn, method, compare_policy, "--compare-policy"))
     m = rollout(scn, policy, episodes=episodes, seed=seed, messages=messages, channel=channel)
     out = summary_with_intervals(m)
     out["messages"] = messages
@@ -287,12 +289,11 @@ def evaluate(
         ref = rollout(scn, policy, episodes=episodes, seed=seed, messages=compare,
                       channel=channel)
         out["paired"] = {"against": compare, **paired_differences(m, ref)}
-    if compare_policy is not None:
-        other = _policy_for(scn, method, compare_policy, "--compare-policy")
+    if other is not None:
         ref = rollout(scn, other, episodes=episodes, seed=seed, messages=messages,
                       channel=channel)
         out["compared"] = {"policy": compare_policy, **summary_with_intervals(ref)}
-        out["paired"] = {"against": f"policy {compare_policy}", **paired_differences(m, ref)}
+        out["paired"] = {"against": "the other policy", **paired_differences(m, ref)}
     return out
 
 
