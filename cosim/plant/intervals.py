@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 
 __all__ = ["Substeps", "substeps"]
@@ -54,7 +55,7 @@ class Substeps:
 def substeps(dt_s: Any, substep_s: float, n_envs: int, device: Any = "cpu") -> Substeps:
     """The sub-steps of an interval ``dt_s`` (a number, or ``(n_envs,)`` numbers); a
     ValueError for a non-positive or non-finite interval."""
-    if isinstance(dt_s, (int, float)) and not isinstance(dt_s, bool):
+    if np.ndim(dt_s) == 0 and not isinstance(dt_s, bool):  # a number (or a 0-d array)
         dt = float(dt_s)
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt_s must be a positive finite number, got {dt_s!r}")
