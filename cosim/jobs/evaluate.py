@@ -158,10 +158,10 @@ def _rollout_emulated(scn, policy, k, gen, base, messages, dl_powers) -> dict[st
         rnd.step(generator=gen)
     out = rnd.world.metrics()
     out["final_position_m"] = rnd.world.position.clone()
-    per = np.maximum(rnd.flying_rounds, 1)
+    stale_ul, stale_dl = rnd.stale_fractions()
     out["mean_interval_s"] = torch.from_numpy(rnd.interval_sum / np.maximum(rnd.rounds, 1))
-    out["stale_ul_fraction"] = torch.from_numpy(rnd.stale_ul / per)
-    out["stale_dl_fraction"] = torch.from_numpy(rnd.stale_dl / per)
+    out["stale_ul_fraction"] = torch.from_numpy(stale_ul)
+    out["stale_dl_fraction"] = torch.from_numpy(stale_dl)
     out["energy_dl_j"] = torch.from_numpy(rnd.link.energy_j[..., 1].sum(-1))
     return out
 

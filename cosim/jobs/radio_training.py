@@ -85,7 +85,7 @@ class RadioSteps:
         out = self.round.step(act=act, generator=env_gen)
         r = self.round
         held = (r.msg_src_obs.clone(), r.msg_src_have.clone(), r.msg_src_fly.clone(),
-                r.msg_has.clone(), r.msg_round.clone())
+                r.has_first.clone(), r.msg_round.clone())  # has_first: holds any message
         return out, torch.from_numpy(out.interval_s / self.t_ref), held
 
     # ------------------------------------------------------------------ checkpoints

@@ -24,9 +24,8 @@ from cosim.runtime.batched import BatchedRound
 from cosim.runtime.options import EpisodeResult, episode_seed
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
 
-__all__ = ["ENGINES", "fly_batched", "messages_frame", "energy_frame"]
+__all__ = ["fly_batched", "messages_frame", "energy_frame"]
 
-ENGINES = ("cosim", "batched")
 _CHANNEL_STREAM = 1  # as the co-simulation's RadioChannel: SeedSequence([seed, 1])
 
 
@@ -51,7 +50,7 @@ def fly_batched(scn, policy, episodes: int, on_round=None) -> tuple[list[Episode
     finally:
         torch.set_num_threads(threads)
     metrics = rnd.world.metrics()
-    per = np.maximum(rnd.flying_rounds, 1)
+    stale_ul, stale_dl = rnd.stale_fractions()
     intervals = _intervals(rnd)
     results = []
     for e, seed in enumerate(seeds):
@@ -61,8 +60,7 @@ def fly_batched(scn, policy, episodes: int, on_round=None) -> tuple[list[Episode
             index=e, seed=seed, summary=summarize(one), rounds=int(rnd.rounds[e]),
             sim_time_s=float(rnd.world.time_s[e]), wall_s=wall / episodes,
             mean_interval_s=float(np.mean(intervals[e])) if intervals[e] else float("nan"),
-            stale_ul_fraction=float(rnd.stale_ul[e] / per[e]),
-            stale_dl_fraction=float(rnd.stale_dl[e] / per[e]),
+            stale_ul_fraction=float(stale_ul[e]), stale_dl_fraction=float(stale_dl[e]),
             energy_j=rnd.link.energy_j[e].copy(), records=[], rounds_log=[],
             lost={"ul": 0, "dl": 0, "act": 0, "att": 0}, drops={}, drop_log=[],
             transit_s=[]))

@@ -213,7 +213,7 @@ class World:
 
     def n_substeps(self, dt_s: float) -> int:
         """Number of equal sub-steps used for an interval ``dt_s``."""
-        return max(1, math.ceil(dt_s / self.cfg.substep_s - 1e-9))
+        return substeps(dt_s, self.cfg.substep_s, self.n_envs, self.device).n
 
     # ------------------------------------------------------------------ step
     def step(

@@ -157,16 +157,22 @@ class BatchedRound:
         self.m_held = torch.zeros(E, N, md)  # each agent's latest message
         self.m_first = torch.zeros(E, N, md)  # the episode's first one (frozen ablation)
         self.action = torch.zeros(E, N, 2)  # each UAV's latest action (held)
-        self.has_first = torch.zeros(E, N, dtype=torch.bool)  # m_first is a real one
+        self.has_first = torch.zeros(E, N, dtype=torch.bool)  # got a message: m_first is real
         if self.track_sources:
             self.src_obs = torch.zeros(E, N, obs_dim)  # the observation behind x_held
             self.src_have = torch.zeros(E, N, dtype=torch.bool)  # x_held is a real one
             self.msg_src_obs = torch.zeros(E, N, N, obs_dim)  # per receiver: src_obs then
             self.msg_src_have = torch.zeros(E, N, N, dtype=torch.bool)
             self.msg_src_fly = torch.zeros(E, N, N, dtype=torch.bool)  # flying mask then
-            self.msg_has = torch.zeros(E, N, dtype=torch.bool)  # holds a message at all
             self.msg_round = torch.full((E, N), -1, dtype=torch.int64)  # computed in round
-        self._zero_books(np.ones(E, dtype=bool))
+        # per environment, since its episode began: rounds, the (flying UAV, round) pairs the
+        # stale counts are of, and the intervals' sum
+        self.rounds = np.zeros(E, dtype=np.int64)
+        self.stale_ul = np.zeros(E, dtype=np.int64)
+        self.stale_dl = np.zeros(E, dtype=np.int64)
+        self.flying_rounds = np.zeros(E, dtype=np.int64)
+        self.interval_sum = np.zeros(E)
+        self.phases: list = []
 
     def _timed(self, payload_bits: int, header_bits: int) -> int:
         if self.scn.radio.timed_bits == "payload+header":
@@ -174,16 +180,15 @@ class BatchedRound:
         return payload_bits
 
     def _zero_books(self, envs: np.ndarray) -> None:
-        if not hasattr(self, "rounds"):
-            self.rounds = np.zeros(self.E, dtype=np.int64)
-            self.stale_ul = np.zeros(self.E, dtype=np.int64)
-            self.stale_dl = np.zeros(self.E, dtype=np.int64)
-            self.flying_rounds = np.zeros(self.E, dtype=np.int64)
-            self.interval_sum = np.zeros(self.E)
-            self.phases: list = []
         for a in (self.rounds, self.stale_ul, self.stale_dl, self.flying_rounds,
                   self.interval_sum):
             a[envs] = 0
+
+    def stale_fractions(self) -> tuple[np.ndarray, np.ndarray]:
+        """(UL, DL) per environment: the flying (UAV, round) pairs whose message was not
+        delivered in its round, as the co-simulation counts them."""
+        per = np.maximum(self.flying_rounds, 1)
+        return self.stale_ul / per, self.stale_dl / per
 
     # ------------------------------------------------------------------ episodes
     def reset(self, generator, env_mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -200,7 +205,7 @@ class BatchedRound:
         self.has_first[m] = False
         if self.track_sources:
             for t in (self.src_obs, self.src_have, self.msg_src_obs, self.msg_src_have,
-                      self.msg_src_fly, self.msg_has):
+                      self.msg_src_fly):
                 t[m] = False if t.dtype == torch.bool else 0.0
             self.msg_round[m] = -1
         if self.record and env_mask is None:
@@ -286,7 +291,6 @@ class BatchedRound:
             self.msg_src_have = torch.where(got[..., None], self.src_have[:, None],
                                             self.msg_src_have)
             self.msg_src_fly = torch.where(got[..., None], flying[:, None], self.msg_src_fly)
-            self.msg_has |= got
             self.msg_round = torch.where(got, torch.from_numpy(self.rounds.copy())[:, None],
                                          self.msg_round)
         link.settle("ul", ul, t_ul)
@@ -333,8 +337,7 @@ class BatchedRound:
 
     # ------------------------------------------------------------------ checkpoints
     _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
-    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_has",
-                "msg_round")
+    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_round")
     _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
               "ul_power_dbm", "dl_power_dbm")
 
