@@ -57,13 +57,16 @@ class AgentNetwork(nn.Module):
         embed_dim: int = EMBED_DIM,
         hidden: int = 100,
         shared: bool = False,
+        context_dim: int = 0,
     ):
         super().__init__()
-        if msg_dim < 0:
-            raise ValueError(f"msg_dim must be >= 0, got {msg_dim}")
+        if msg_dim < 0 or context_dim < 0:
+            raise ValueError(f"msg_dim and context_dim must be >= 0, got {msg_dim}, "
+                             f"{context_dim}")
         self.n_agents = n_agents
         self.in_dim = in_dim
         self.msg_dim = msg_dim
+        self.context_dim = context_dim
         self.out_dim = out_dim
         self.embed_dim = embed_dim
         self.encoder = StackedMLP(
@@ -71,18 +74,24 @@ class AgentNetwork(nn.Module):
             shared=shared,
         )
         self.head = StackedMLP(
-            n_agents, (embed_dim + msg_dim, hidden, hidden, hidden, out_dim), shared=shared
+            n_agents, (embed_dim + msg_dim + context_dim, hidden, hidden, hidden, out_dim),
+            shared=shared,
         )
 
     def encode(self, inp: Tensor) -> Tensor:
         """``(*B, N, in_dim) -> (*B, N, embed_dim)``: the local message x."""
         return self.encoder(inp)
 
-    def head_out(self, x: Tensor, m: Tensor | None) -> Tensor:
-        """``x (*B, N, embed_dim)``, ``m (*B, N, msg_dim)`` -> ``(*B, N, out_dim)``.
+    def head_out(self, x: Tensor, m: Tensor | None, ctx: Tensor | None = None) -> Tensor:
+        """``x (*B, N, embed_dim)``, ``m (*B, N, msg_dim)`` -> ``(*B, N, out_dim)``; ``ctx``
+        ``(*B, N, context_dim)`` after the message (:mod:`agents.context`), required exactly
+        when ``context_dim > 0``.
 
         ``m`` may be None only when ``msg_dim == 0``.
         """
+        if (ctx is not None) != (self.context_dim > 0):
+            raise ValueError(f"this head reads a context of size {self.context_dim}, got "
+                             f"{None if ctx is None else tuple(ctx.shape)}")
         if m is None:
             if self.msg_dim != 0:
                 raise ValueError(f"this head expects a message of size {self.msg_dim}, got None")
@@ -94,6 +103,8 @@ class AgentNetwork(nn.Module):
                     f"{tuple(x.shape)} with msg_dim={self.msg_dim}"
                 )
             h = torch.cat((x, m), dim=-1)
+        if ctx is not None:
+            h = torch.cat((h, ctx.to(h.dtype)), dim=-1)
         return self.head(h)
 
     def forward(self, inp: Tensor, m: Tensor | None) -> Tensor:
@@ -174,6 +185,7 @@ class SACAgents(nn.Module):
         hidden: int = 100,
         log_std_bounds: tuple[float, float] = (-5.0, 2.0),
         shared: bool = False,
+        context_dim: int = 0,
     ):
         super().__init__()
         if n_agents < 1:
@@ -191,13 +203,17 @@ class SACAgents(nn.Module):
         self.hidden = hidden
         self.log_std_bounds = (low, high)
         self.shared = bool(shared)
+        self.context_dim = int(context_dim)
 
-        def net(in_dim: int, out_dim: int) -> AgentNetwork:
-            return AgentNetwork(n_agents, in_dim, msg_dim, out_dim, embed_dim, hidden, shared)
+        def net(in_dim: int, out_dim: int, ctx: int = 0) -> AgentNetwork:
+            return AgentNetwork(n_agents, in_dim, msg_dim, out_dim, embed_dim, hidden, shared,
+                                ctx)
 
-        self.policy = net(obs_dim, 2 * act_dim)
-        self.q1 = net(obs_dim + act_dim, 1)
-        self.q2 = net(obs_dim + act_dim, 1)
+        # the actor and the critics read the radio context (agents.context) when there is
+        # one; V does not: it averages over the contexts a state is met with
+        self.policy = net(obs_dim, 2 * act_dim, self.context_dim)
+        self.q1 = net(obs_dim + act_dim, 1, self.context_dim)
+        self.q2 = net(obs_dim + act_dim, 1, self.context_dim)
         self.v = net(obs_dim, 1)
         self.v_target = copy.deepcopy(self.v)
         self.v_target.requires_grad_(False)
@@ -221,9 +237,9 @@ class SACAgents(nn.Module):
         """Encoder of ``kind`` on its input (obs, or obs+act concatenated for q1/q2)."""
         return self.network(kind).encode(inp)
 
-    def head(self, kind: str, x: Tensor, m: Tensor | None) -> Tensor:
+    def head(self, kind: str, x: Tensor, m: Tensor | None, ctx: Tensor | None = None) -> Tensor:
         """Head of ``kind``: ``(*B, N, out)``."""
-        return self.network(kind).head_out(x, m)
+        return self.network(kind).head_out(x, m, ctx)
 
     # ---- actor ---------------------------------------------------------------------------
 
@@ -231,9 +247,10 @@ class SACAgents(nn.Module):
         """x_pi ``(*B, N, embed_dim)``: what each UAV uploads at execution."""
         return self.policy.encode(obs)
 
-    def policy_params(self, x: Tensor, m: Tensor | None) -> tuple[Tensor, Tensor]:
+    def policy_params(self, x: Tensor, m: Tensor | None,
+                      ctx: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Mean and bounded log-std of the pre-tanh Gaussian, each ``(*B, N, act_dim)``."""
-        mean, raw = self.policy.head_out(x, m).chunk(2, dim=-1)
+        mean, raw = self.policy.head_out(x, m, ctx).chunk(2, dim=-1)
         return mean, bound_log_std(raw, *self.log_std_bounds)
 
     def act(
@@ -242,9 +259,10 @@ class SACAgents(nn.Module):
         m: Tensor | None,
         deterministic: bool = False,
         generator: torch.Generator | None = None,
+        ctx: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Tanh-squashed Gaussian action in ``[-1, 1]^act_dim`` and its log-prob ``(*B, N)``."""
-        mean, log_std = self.policy_params(x, m)
+        mean, log_std = self.policy_params(x, m, ctx)
         return squashed_gaussian(mean, log_std, deterministic, generator)
 
     # ---- critics -------------------------------------------------------------------------
@@ -255,10 +273,12 @@ class SACAgents(nn.Module):
         return self.q1.encode(sa), self.q2.encode(sa)
 
     def q_values(
-        self, xq1: Tensor, mq1: Tensor | None, xq2: Tensor, mq2: Tensor | None
+        self, xq1: Tensor, mq1: Tensor | None, xq2: Tensor, mq2: Tensor | None,
+        ctx: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """(Q1, Q2), each ``(*B, N)``."""
-        return self.q1.head_out(xq1, mq1).squeeze(-1), self.q2.head_out(xq2, mq2).squeeze(-1)
+        return (self.q1.head_out(xq1, mq1, ctx).squeeze(-1),
+                self.q2.head_out(xq2, mq2, ctx).squeeze(-1))
 
     def v_embed(self, obs: Tensor) -> Tensor:
         """x_v ``(*B, N, embed_dim)``."""
@@ -297,22 +317,41 @@ class SACAgents(nn.Module):
         ``message_rows``, copied from ``other``: where ``other``'s message is a prefix of this
         message (ISHA_1's is the first iteration of ISHA_3's) those rows keep reading it. So
         right after the copy these networks compute exactly what ``other`` computes; training
-        then learns how much to read the rest."""
+        then learns how much to read the rest. The rows that read the radio context are
+        copied when ``other`` reads the same context, else start at zero likewise."""
         for key in ("n_agents", "obs_dim", "act_dim", "embed_dim", "hidden", "shared"):
             mine, theirs = getattr(self, key), getattr(other, key)
             if mine != theirs:
                 raise ValueError(f"cannot warm-start from networks with {key} = {theirs} "
                                  f"(these have {mine})")
-        keep = self.embed_dim + message_rows
-        for kind in (*KINDS, "v_target"):
+        self._copy_kinds(other, (*KINDS, "v_target"), self.embed_dim + message_rows)
+
+    @torch.no_grad()
+    def warm_start_actor_from(self, other: SACAgents) -> None:
+        """Copy ``other``'s actor (same sizes and message) into this one, which may read the
+        radio context where ``other`` does not (its rows start at zero: the same actions)."""
+        for key in ("n_agents", "obs_dim", "act_dim", "embed_dim", "hidden", "shared",
+                    "msg_dim"):
+            mine, theirs = getattr(self, key), getattr(other, key)
+            if mine != theirs:
+                raise ValueError(f"cannot warm-start from an actor with {key} = {theirs} "
+                                 f"(this one has {mine})")
+        self._copy_kinds(other, ("policy",), self.embed_dim + self.msg_dim)
+
+    def _copy_kinds(self, other: SACAgents, kinds, keep: int) -> None:
+        same_ctx = self.context_dim == other.context_dim
+        for kind in kinds:
             src, dst = other.network(kind), self.network(kind)
+            c = dst.context_dim
             for a, b in zip(dst.encoder.parameters(), src.encoder.parameters(), strict=True):
                 a.copy_(b)
             for i, (a, b) in enumerate(zip(dst.head.parameters(), src.head.parameters(),
                                            strict=True)):
-                if i == 0:  # first weight (sets, embed + msg, hidden): x rows, then m rows
+                if i == 0:  # first weight (sets, embed + msg + ctx, hidden): x, m, ctx rows
                     a.zero_()
                     a[:, :keep].copy_(b[:, :keep])
+                    if c and same_ctx:
+                        a[:, -c:].copy_(b[:, -c:])
                 else:
                     a.copy_(b)
 

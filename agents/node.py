@@ -9,7 +9,9 @@ Per control round k the node
    it uses a zero message and says so (:attr:`AgentNode.m_is_zero`),
 4. acts, u^n = pi(x^n, m^n), as soon as the downlink of round k arrives, or when it is told
    that it will not (a ``dl_end`` event: then with the m^n it holds), and sends u^n on
-   ``"act"``.
+   ``"act"``. A head that reads the radio context (:mod:`agents.context`) also reads the
+   held m^n's age and the last interval, from the node's own clock: the rounds and t_sim of
+   its observations.
 
 With a message of size 0 (the ``none`` method: no helper, no radio) steps 2-3 do not exist:
 the node acts on its own state as soon as it has its observation. ``ablation`` (the scenario's
@@ -43,6 +45,8 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
+
+from agents.context import message_context
 
 __all__ = ["ABLATIONS", "ActorWeights", "AgentNode", "Drop", "Event", "Send", "StackedActor"]
 
@@ -126,6 +130,7 @@ class ActorWeights:
     head: list[tuple[np.ndarray, np.ndarray]]
     log_std_bounds: tuple[float, float]
     msg_dim: int
+    context_dim: int = 0  # the head reads the radio context after m (agents.context)
 
     @classmethod
     def from_agents(cls, agents, n: int) -> ActorWeights:
@@ -137,6 +142,7 @@ class ActorWeights:
             head=_layers(agents.policy.head, n),
             log_std_bounds=tuple(float(b) for b in agents.log_std_bounds),
             msg_dim=int(agents.msg_dim),
+            context_dim=int(agents.context_dim),
         )
 
     @property
@@ -156,9 +162,14 @@ class ActorWeights:
             np.maximum(h, _ZERO, out=h)
         return h
 
-    def policy_params(self, x: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and bounded log-std of the pre-tanh Gaussian, each ``(ACT_DIM,)``."""
-        h = np.concatenate((np.asarray(x, np.float32), np.asarray(m, np.float32).reshape(-1)))
+    def policy_params(self, x: np.ndarray, m: np.ndarray,
+                      ctx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and bounded log-std of the pre-tanh Gaussian, each ``(ACT_DIM,)``; ``ctx`` the
+        radio context when the head reads one."""
+        parts = [np.asarray(x, np.float32), np.asarray(m, np.float32).reshape(-1)]
+        if ctx is not None:
+            parts.append(np.asarray(ctx, np.float32))
+        h = np.concatenate(parts)
         last = len(self.head) - 1
         for i, (w, b) in enumerate(self.head):
             h = h @ w
@@ -171,9 +182,10 @@ class ActorWeights:
         return mean, low + 0.5 * (high - low) * (np.tanh(raw) + 1.0)
 
     def act(self, x: np.ndarray, m: np.ndarray, deterministic: bool = True,
-            rng: np.random.Generator | None = None) -> np.ndarray:
+            rng: np.random.Generator | None = None,
+            ctx: np.ndarray | None = None) -> np.ndarray:
         """u^n = tanh(mean) (deterministic) or tanh(mean + std * eps), in ``[-1, 1]^2``."""
-        mean, log_std = self.policy_params(x, m)
+        mean, log_std = self.policy_params(x, m, ctx)
         if deterministic:
             pre = mean
         else:
@@ -216,9 +228,12 @@ class StackedActor:
             h = self._layer(h, w, b, True)
         return h
 
-    def act(self, x: np.ndarray, m: np.ndarray) -> np.ndarray:
+    def act(self, x: np.ndarray, m: np.ndarray, ctx: np.ndarray | None = None) -> np.ndarray:
         """The deterministic action tanh(mean) ``(E, N, ACT_DIM)``."""
-        h = np.concatenate((np.asarray(x, np.float32), np.asarray(m, np.float32)), axis=-1)
+        parts = [np.asarray(x, np.float32), np.asarray(m, np.float32)]
+        if ctx is not None:
+            parts.append(np.asarray(ctx, np.float32))
+        h = np.concatenate(parts, axis=-1)
         last = len(self.head) - 1
         for i, (w, b) in enumerate(self.head):
             h = self._layer(h, w, b, i < last)
@@ -270,6 +285,8 @@ class AgentNode:
         """A new episode: forget the held message and the current round."""
         self.round = -1  # the round in progress (last observation)
         self.t_round_s = 0.0
+        self.t_prev_s: float | None = None  # the previous round's t_k (the last interval)
+        self.m_t_s = 0.0  # t_k of the held m^n's round (its age in seconds)
         self.x: np.ndarray | None = None
         self.m = np.zeros(self.actor.msg_dim, dtype=np.float32)
         self.m_round = -1  # round of the held m^n; -1: none yet (zero message)
@@ -311,6 +328,8 @@ class AgentNode:
         # forged or replayed one then costs at most the round it lands in, never the episode
         if ev.round == self.round:
             return [Drop("late")]
+        if self.round >= 0:
+            self.t_prev_s = self.t_round_s
         self.round, self.t_round_s = ev.round, ev.t_sim_s
         started = time.perf_counter()
         self.x = self.actor.embed(ev.array)
@@ -324,7 +343,7 @@ class AgentNode:
         self.m = ev.array.reshape(-1)
         if self.m_first is None:
             self.m_first = self.m.copy()
-        self.m_round = ev.round
+        self.m_round, self.m_t_s = ev.round, self.t_round_s
         return self._act(ev.t_sim_s)
 
     def _on_dl_end(self, ev: Event) -> list:
@@ -348,9 +367,19 @@ class AgentNode:
             started = time.perf_counter()
         self.acted_round = self.round
         self.action = self.actor.act(self.x, self.head_message(), self.deterministic,
-                                     self.rng)
+                                     self.rng, self.context())
         self.compute = (self.round, time.perf_counter() - started)
         return [Send("act", self.uav, self.action, self.round, t_sim_s)]
+
+    def context(self) -> np.ndarray | None:
+        """The radio context the head reads (:mod:`agents.context`; None when it reads none):
+        the zero ablation reads as no message ever received."""
+        if not self.actor.context_dim:
+            return None
+        has = self.m_round >= 0 and self.ablation != "zero"
+        last = 0.0 if self.t_prev_s is None else self.t_round_s - self.t_prev_s
+        return message_context(has, self.round - self.m_round, self.t_round_s - self.m_t_s,
+                               last)
 
     def head_message(self) -> np.ndarray:
         """What the head reads in place of the held m^n (``ablation``, module docstring)."""

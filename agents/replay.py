@@ -22,7 +22,9 @@ Fields of one entry (all ``(N, ...)``):
   zeros); ``held_fly`` ``(N, N)`` bool, the flying mask of that round; ``held_has`` ``(N,)``
   bool, whether agent n held any message (else it read zeros); ``held_round`` ``(N,)`` int,
   the round that message was computed in (agents whose messages share it share the sources:
-  the learner computes each such set once).
+  the learner computes each such set once);
+* ``ctx`` ``(N, context_dim)``, only in a buffer made with ``context_dim`` (the networks read
+  the radio context, :mod:`agents.context`): the context each agent acted with.
 
 ``sample`` draws indices with the caller's ``torch.Generator`` and gathers with
 ``index_select``; nothing in ``add`` or ``sample`` reads a tensor value on the host (the fill
@@ -65,6 +67,7 @@ class Batch(NamedTuple):
     arrived: Tensor
     steps: Tensor | None = None
     held: Held | None = None
+    ctx: Tensor | None = None  # (B, N, context_dim): the radio context of the actions
 
 
 class ReplayBuffer:
@@ -80,6 +83,7 @@ class ReplayBuffer:
         dtype: torch.dtype = torch.float32,
         multi_step: bool = False,
         held_messages: bool = False,
+        context_dim: int = 0,
     ):
         if capacity < 1 or n_agents < 1 or obs_dim < 1 or act_dim < 1:
             raise ValueError(
@@ -108,6 +112,10 @@ class ReplayBuffer:
             self.held_has = torch.zeros(c, n, **b)
             self.held_round = torch.zeros(c, n, dtype=torch.int64, device=device)
             self.fields = self.fields + HELD_FIELDS
+        self.context_dim = int(context_dim)
+        if context_dim:
+            self.ctx = torch.zeros(c, n, context_dim, **f)
+            self.fields = self.fields + ("ctx",)
         self.pos = 0  # next write index
         self.size = 0  # filled entries
 
@@ -124,19 +132,22 @@ class ReplayBuffer:
         arrived: Tensor,
         steps: Tensor | None = None,
         held: Held | tuple | None = None,
+        ctx: Tensor | None = None,
     ) -> None:
         """Append K joint transitions (each argument ``(K, N, ...)``), overwriting the oldest.
         ``steps`` is required by a ``multi_step`` buffer and refused by the others; ``held``
-        likewise by a ``held_messages`` one."""
+        likewise by a ``held_messages`` one, ``ctx`` by one with a ``context_dim``."""
         k = int(obs.shape[0])
         if (steps is not None) != ("steps" in self.fields):
             raise ValueError("steps must be given exactly when the buffer is multi_step")
         if (held is not None) != self.held_messages:
             raise ValueError("held must be given exactly when the buffer holds held_messages")
+        if (ctx is not None) != bool(self.context_dim):
+            raise ValueError("ctx must be given exactly when the buffer has a context_dim")
         if k == 0:
             return
         values = (obs, act, rew, next_obs, active, arrived) + (() if steps is None else (steps,))
-        values = values + (() if held is None else tuple(held))
+        values = values + (() if held is None else tuple(held)) + (() if ctx is None else (ctx,))
         if k > self.capacity:  # keep the newest capacity entries
             values = tuple(t[-self.capacity :] for t in values)
             k = self.capacity

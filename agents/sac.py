@@ -261,16 +261,18 @@ class SACLearner:
         deterministic: bool = False,
         generator: torch.Generator | None = None,
         flying: Tensor | None = None,
+        ctx: Tensor | None = None,
     ) -> Tensor:
         """Actions ``(*B, N, act_dim)`` for observations ``(*B, N, obs_dim)``; ``flying``
-        ``(*B, N)`` bool (None: every agent flies)."""
+        ``(*B, N)`` bool (None: every agent flies); ``ctx`` the radio context
+        (:mod:`agents.context`) when the networks read one."""
         ag, n = self.agents, self.n_agents
         x = ag.actor_embed(obs)  # (*B, N, D)
         xa = x.reshape(-1, n, x.shape[-1]).transpose(0, 1)  # agent-major (N, M, D)
         fa = None if flying is None else flying.reshape(-1, n).transpose(0, 1)
         m = self.message(("policy",), xa, (True,), fa)
         m = m.transpose(0, 1).reshape(*x.shape[:-1], -1)
-        a, _ = ag.act(x, m, deterministic=deterministic, generator=generator)
+        a, _ = ag.act(x, m, deterministic=deterministic, generator=generator, ctx=ctx)
         return a
 
     @property
@@ -287,8 +289,11 @@ class SACLearner:
         """Agent-major ``x (S*N, M, D)`` -> messages ``(S*N, M, msg_dim)``."""
         return self.message(kinds, x, frozen, flying)
 
-    def _head_input(self, x: Tensor, m: Tensor) -> Tensor:
-        return torch.cat((x, m), dim=-1) if m.shape[-1] else x
+    @staticmethod
+    def _head_input(x: Tensor, m: Tensor, ctx: Tensor | None = None) -> Tensor:
+        """What a head reads: the embedding, the message, then the radio context if any."""
+        parts = [x] + ([m] if m.shape[-1] else []) + ([ctx] if ctx is not None else [])
+        return torch.cat(parts, dim=-1) if len(parts) > 1 else x
 
     def set_anchor(self, agents: SACAgents, message: MessageFn) -> None:
         """The frozen policy (its actor in ``agents``, its message function) the actor is
@@ -298,14 +303,17 @@ class SACLearner:
         self.anchor = (agents, message)
 
     @torch.no_grad()
-    def _anchor_means(self, obs: Tensor, held: Held | None, active: Tensor) -> Tensor:
+    def _anchor_means(self, obs: Tensor, held: Held | None, active: Tensor,
+                      ctx: Tensor | None) -> Tensor:
         """The anchor actor's pre-tanh means ``(N, B, act)`` on the batch's inputs (its own
-        embeddings and messages: the held ones recomputed with its own networks)."""
+        embeddings and messages: the held ones recomputed with its own networks; the radio
+        context only if it reads one)."""
         ag, msg = self.anchor
         x = fused_mlp([ag.policy.encoder], obs)
         m = (msg(("policy",), x, (True,), active) if held is None
              else self._held_policy_messages(held, ag, msg))
-        return _last_layer(ag.policy, fused_mlp([ag.policy.head], self._head_input(x, m),
+        c = ctx if ag.context_dim else None
+        return _last_layer(ag.policy, fused_mlp([ag.policy.head], self._head_input(x, m, c),
                                                 last=False)).chunk(2, dim=-1)[0]
 
     def _held_policy_messages(self, held: Held, agents: SACAgents | None = None,
@@ -350,6 +358,8 @@ class SACLearner:
         rew = batch.rew.transpose(0, 1)  # (N, B)
         active = batch.active.transpose(0, 1)
         arrived = batch.arrived.transpose(0, 1)
+        # the radio context of the actions (agents.context): the actor and the critics read it
+        ctx = None if batch.ctx is None else batch.ctx.transpose(0, 1)
         w = active.to(self.dtype)
         w_sum = w.sum().clamp(min=1.0)
         alpha = self.alpha
@@ -373,9 +383,16 @@ class SACLearner:
         else:
             m_v = self._messages(("v",), x_pv[n:], (False,), active)
             m_pv = torch.cat((self._held_policy_messages(batch.held), m_v), dim=0)
-        h_pv = fused_mlp([ag.policy.head, ag.v.head], self._head_input(x_pv, m_pv), last=False)
-        pol = _last_layer(ag.policy, h_pv[:n])
-        v = _last_layer(ag.v, h_pv[n:]).squeeze(-1)  # (N, B)
+        if ctx is None:
+            h_pv = fused_mlp([ag.policy.head, ag.v.head], self._head_input(x_pv, m_pv),
+                             last=False)
+            h_p, h_v = h_pv[:n], h_pv[n:]
+        else:  # the actor's head reads the context, V's does not: two widths, two calls
+            h_p = fused_mlp([ag.policy.head], self._head_input(x_pv[:n], m_pv[:n], ctx),
+                            last=False)
+            h_v = fused_mlp([ag.v.head], self._head_input(x_pv[n:], m_pv[n:]), last=False)
+        pol = _last_layer(ag.policy, h_p)
+        v = _last_layer(ag.v, h_v).squeeze(-1)  # (N, B)
         mean, raw = pol.chunk(2, dim=-1)
         log_std = bound_log_std(raw, *ag.log_std_bounds)
         a_pi, logp = squashed_gaussian(mean, log_std, generator=self.generator)
@@ -393,8 +410,10 @@ class SACLearner:
         )
         m_q, m_p = m_all[: 2 * n], m_all[2 * n :]
         heads = [ag.q1.head, ag.q2.head]
-        q_sa = fused_mlp(heads, self._head_input(x_q, m_q)).squeeze(-1)  # (2N, B)
-        q_pi = fused_mlp(heads, self._head_input(x_p, m_p), frozen=(True, True)).squeeze(-1)
+        c2 = None if ctx is None else torch.cat((ctx, ctx), dim=0)
+        q_sa = fused_mlp(heads, self._head_input(x_q, m_q, c2)).squeeze(-1)  # (2N, B)
+        q_pi = fused_mlp(heads, self._head_input(x_p, m_p, c2),
+                         frozen=(True, True)).squeeze(-1)
         q1, q2 = q_sa[:n], q_sa[n:]
         q_pi_min = torch.minimum(q_pi[:n], q_pi[n:])
 
@@ -404,7 +423,7 @@ class SACLearner:
         v_loss = 0.5 * (w * (v - v_target).square()).sum() / w_sum
         pi_loss = (w * (alpha * logp - q_pi_min)).sum() / w_sum
         if self.anchor is not None and cfg.anchor_weight > 0 and train_actor:
-            ref = torch.tanh(self._anchor_means(obs, batch.held, active))
+            ref = torch.tanh(self._anchor_means(obs, batch.held, active, ctx))
             dev = (torch.tanh(mean) - ref).square().sum(-1)
             scale = (w * q_pi_min.detach().abs()).sum() / w_sum
             pi_loss = pi_loss + cfg.anchor_weight * scale * (w * dev).sum() / w_sum

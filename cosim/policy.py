@@ -17,6 +17,7 @@ from typing import Any
 
 import torch
 
+from agents.context import CONTEXT_DIM
 from agents.networks import SACAgents
 from agents.spaces import OBS_DIM
 from cosim.atomic import write_bytes_atomic
@@ -50,6 +51,9 @@ def _check_header(state: Any, source: str) -> None:
         value = state[key]
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise UserError(source, f"{key} must be an integer >= 1", value)
+    ctx = state.get("context_dim", 0)  # files from before the radio context hold none
+    if isinstance(ctx, bool) or not isinstance(ctx, int) or ctx not in (0, CONTEXT_DIM):
+        raise UserError(source, f"context_dim must be 0 or {CONTEXT_DIM}", ctx)
     problem = Method.parse(method).agents_problem(state["num_uavs"])
     if problem is not None:
         raise UserError(source, f"method {method}: {problem}")
@@ -97,14 +101,16 @@ class Policy:
     @classmethod
     def fresh(
         cls, method: str, num_uavs: int, seed: int = 0, obs_dim: int = OBS_DIM,
-        share_parameters: bool = False, **helper_options
+        share_parameters: bool = False, context_dim: int = 0, **helper_options
     ) -> Policy:
         """Newly initialised (untrained) networks, seeded; ``share_parameters``: one set of
-        networks for all agents."""
+        networks for all agents; ``context_dim``: the heads read the radio context
+        (:mod:`agents.context`, ``world.observe_message_age``)."""
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             helper = HelperBank(method, num_uavs, **helper_options)
-            agents = SACAgents(num_uavs, helper.message_dim, obs_dim, shared=share_parameters)
+            agents = SACAgents(num_uavs, helper.message_dim, obs_dim, shared=share_parameters,
+                               context_dim=context_dim)
         return cls(method, agents, helper, dict(helper_options), {"trained": False})
 
     def mismatch(self, num_uavs: int, obs_dim: int) -> str | None:
@@ -184,6 +190,7 @@ class Policy:
             "embed_dim": self.agents.embed_dim,
             "hidden": self.agents.hidden,
             "share_parameters": bool(self.agents.shared),
+            **({"context_dim": self.agents.context_dim} if self.agents.context_dim else {}),
             "helper_options": dict(self.helper_options),
             "agents": agents,
             "helper": helper,
@@ -204,7 +211,8 @@ class Policy:
                                     f"({exc})") from None
         agents = SACAgents(n, helper.message_dim, state["obs_dim"], state["act_dim"],
                            state["embed_dim"], state["hidden"],
-                           shared=bool(state.get("share_parameters", False)))
+                           shared=bool(state.get("share_parameters", False)),
+                           context_dim=state.get("context_dim", 0))
         meta = dict(state.get("meta") or {})
         partial = bool(meta.get("execution_only"))
         for module, part, prefix in ((agents, "agents", _ACTOR_PREFIX),

@@ -25,6 +25,7 @@ from pydantic import (
     model_validator,
 )
 
+from agents.context import CONTEXT_DIM
 from agents.spaces import OBS_DIM
 from cosim.dotted import apply_overrides
 from cosim.errors import ScenarioError, short_repr, shorten
@@ -147,6 +148,12 @@ class WorldConfig(Section):
         False, description="add the UAV's own position to its observation (needed when "
         "destinations differ: the offset to its destination no longer says where it is)"
     )
+    observe_message_age: bool = Field(
+        False, description="the heads of a policy trained with this read the radio context "
+        "after the message: the held message's age (rounds and seconds) and the last control "
+        "interval (agents.context); a trained policy flies with the setting it was trained "
+        "with, whatever this says"
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -159,6 +166,15 @@ class WorldConfig(Section):
         if min(v) <= 0:
             raise ValueError(f"both sides must be > 0 (got {list(v)})")
         return v
+
+    @model_serializer(mode="wrap")
+    def _default_context_left_out(self, handler):
+        return without_defaults(handler(self), {"observe_message_age": False})
+
+    @property
+    def context_dim(self) -> int:
+        """Size of the radio context a fresh policy's heads read (0 without one)."""
+        return CONTEXT_DIM if self.observe_message_age else 0
 
     @property
     def obs_dim(self) -> int:

@@ -283,8 +283,11 @@ def _warm_start_from_policy(tr, src: Path, state: dict[str, Any]) -> None:
                         f"policy, this training is for {tr.method!r}", str(src))
     other = other.for_uavs(tr.policy.num_uavs, tr.policy.agents.obs_dim,
                            source=f"training.init_from {src}")
+    try:
+        tr.policy.agents.warm_start_actor_from(other.agents)
+    except ValueError as exc:
+        raise UserError("training.init_from", str(exc), str(src)) from None
     with torch.no_grad():
-        tr.policy.agents.policy.load_state_dict(other.agents.policy.state_dict())
         tr.policy.helper["policy"].load_state_dict(other.helper["policy"].state_dict())
     tr.policy.meta["init_from"] = {
         "file": str(src), "sha256": hashlib.sha256(src.read_bytes()).hexdigest(),

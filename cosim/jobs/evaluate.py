@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from agents.context import perfect_context
 from cosim.errors import UserError
 from cosim.plant.metrics import summarize
 from cosim.plant.world import World
@@ -104,7 +105,10 @@ def fly(world: World, policy: Policy, obs: torch.Tensor, dt: float, gen: torch.G
             first = m.clone()
         if on_round is not None:
             on_round(world, attention)
-        a, _ = agents.act(x, _ablate(messages, m, first, shuffle_gen), deterministic=True)
+        ctx = (perfect_context(agents.msg_dim > 0 and messages != "zero", world.time_s, dt,
+                               obs.shape[1]) if agents.context_dim else None)
+        a, _ = agents.act(x, _ablate(messages, m, first, shuffle_gen), deterministic=True,
+                          ctx=ctx)
         obs, _, _ = world.step(a, dt, gen)
 
 

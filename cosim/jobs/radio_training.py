@@ -76,10 +76,10 @@ class RadioSteps:
         sources of the messages acted on (clones, ``(E, N, ...)``)."""
         ag = self.round.agents
 
-        def act(obs, x, m, flying):
+        def act(obs, x, m, ctx, flying):
             if uniform:
                 return torch.rand(obs.shape[:-1] + (ACT_DIM,), generator=act_gen) * 2 - 1
-            a, _ = ag.act(x, m, deterministic=False, generator=act_gen)
+            a, _ = ag.act(x, m, deterministic=False, generator=act_gen, ctx=ctx)
             return a
 
         out = self.round.step(act=act, generator=env_gen)

@@ -56,6 +56,7 @@ from typing import Any
 
 import torch
 
+from agents.context import perfect_context
 from agents.nstep import NStepWindow
 from agents.replay import ReplayBuffer
 from agents.sac import SACConfig, SACLearner
@@ -188,6 +189,7 @@ class Trainer:
         self.config = _sac_config(scn)
         self.policy = Policy.fresh(method, n, seed=self.seed, obs_dim=self.world_params.obs_dim,
                                    share_parameters=bool(t.share_parameters),
+                                   context_dim=self.world_params.context_dim,
                                    **helper_options(scn))
         self.policy.meta.update({"trained": True, "scenario": scn.name, "seed": self.seed})
         self.gens = {k: _generator(self.seed, k) for k in ("env", "act", "replay")}
@@ -205,7 +207,8 @@ class Trainer:
         self.anchor: Policy | None = None  # training.anchor_weight: the policy started from
         self.buffer = ReplayBuffer(int(t.buffer_size), n, self.world_params.obs_dim, ACT_DIM,
                                    multi_step=t.n_step > 1 or self.radio is not None,
-                                   held_messages=self.radio is not None)
+                                   held_messages=self.radio is not None,
+                                   context_dim=self.world_params.context_dim)
         # n-step targets: transitions enter the buffer n - 1 steps late, summed (agents.nstep)
         self.window = NStepWindow(t.n_step, t.gamma) if t.n_step > 1 else None
         self.world = (World(self.world_params, n_envs=self.n_envs) if self.radio is None
@@ -268,14 +271,17 @@ class Trainer:
             out, duration, held = self.radio.step(
                 warm and t.warmup_actions == "uniform", self.gens["act"], self.gens["env"])
             a, next_obs, reward, info = out.action, out.next_obs, out.reward, out.info
+            ctx = out.ctx
         else:
+            ctx = (perfect_context(self.policy.helper.message_dim > 0, world.time_s, self.dt,
+                                   obs.shape[1]) if self.policy.agents.context_dim else None)
             if warm and t.warmup_actions == "uniform":
                 a = torch.rand(obs.shape[:-1] + (ACT_DIM,), generator=self.gens["act"]) * 2 - 1
             else:
-                a = self.learner.act(obs, generator=self.gens["act"], flying=active)
+                a = self.learner.act(obs, generator=self.gens["act"], flying=active, ctx=ctx)
             a = a * active.unsqueeze(-1)
             next_obs, reward, info = world.step(a, self.dt, self.gens["env"])
-        self._store(obs, a, reward, next_obs, active, info, live, duration, held)
+        self._store(obs, a, reward, next_obs, active, info, live, duration, held, ctx)
         self.ep_return += reward.to(torch.float64)
         self.env_steps += int(live.sum())
         self.obs = next_obs
@@ -292,24 +298,28 @@ class Trainer:
             self._log_episodes(ended.nonzero().squeeze(1).tolist())
             self.running &= ~ended
 
-    def _store(self, obs, a, reward, next_obs, active, info, live, duration, held) -> None:
+    def _store(self, obs, a, reward, next_obs, active, info, live, duration, held,
+               ctx) -> None:
         """The step's transitions into the buffer (through the n-step window if any);
-        ``duration`` (E,): the rounds' lengths in reference rounds (emulated channel, the
-        discount's exponent); ``held``: the sources of the messages acted on."""
+        ``duration`` (E,): the rounds' lengths in reference rounds (emulated channel: the
+        discount's exponent); ``held``, ``ctx``: the messages' sources, the radio context."""
         arrived = info["just_arrived"]
+        nh = 0 if held is None else len(held)
         if self.window is not None:
             ready = self.window.push(obs, a, reward, next_obs, active, arrived, live,
                                      info["done"] & live, duration=duration,
-                                     extra=() if held is None else held)
+                                     extra=(held or ()) + (() if ctx is None else (ctx,)))
             if ready is not None:
-                self.buffer.add(*ready[:7], held=None if held is None else ready[7:])
+                self.buffer.add(*ready[:7], held=ready[7:7 + nh] if nh else None,
+                                ctx=None if ctx is None else ready[-1])
             return
         idx = live.nonzero().squeeze(1)
         steps = None if duration is None else (
             duration[:, None].to(reward.dtype).expand_as(reward)[idx])
         self.buffer.add(obs[idx], a[idx], reward[idx], next_obs[idx], active[idx],
                         arrived[idx], steps=steps,
-                        held=None if held is None else tuple(h[idx] for h in held))
+                        held=None if held is None else tuple(h[idx] for h in held),
+                        ctx=None if ctx is None else ctx[idx])
 
     def _log_episodes(self, envs: list[int]) -> None:
         m = self.world.metrics()

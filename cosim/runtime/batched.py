@@ -15,7 +15,9 @@ environment at once, as :mod:`cosim.runtime.round` runs it for one episode over 
 4. each downlink is timed the same way at the base-station power; a UAV whose downlink was
    delivered holds the new message, the others keep the one they hold (zeros before the
    first); the head reads it as ``message.ablation`` says (perfect, zero, frozen);
-5. every flying UAV acts on its embedding and its held message; its action takes effect at
+5. every flying UAV acts on its embedding and its held message (and the radio context, the
+   held message's age and the last interval, when its networks read one:
+   :mod:`agents.context`, computed as the agent node computes it); its action takes effect at
    its DL delivery (the DL phase end when aborted), plus ``compute_agent_s`` with
    ``control.compute: fixed``; until then it holds its previous action;
 6. the plant integrates Delta = max(T_min, UL + helper compute + DL phase, the last switch)
@@ -43,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from agents.context import message_context
 from agents.node import StackedActor
 from cosim.errors import UserError
 from cosim.link.batched import BatchedLink, Phase, unsupported
@@ -83,6 +86,7 @@ class RoundOut:
 
     obs: torch.Tensor  # (E, N, obs_dim): what the UAVs observed at t_k
     action: torch.Tensor  # (E, N, 2): the actions chosen this round (0 for UAVs not flying)
+    ctx: torch.Tensor | None  # (E, N, context_dim): the radio context acted with, if read
     next_obs: torch.Tensor
     reward: torch.Tensor
     info: dict
@@ -158,6 +162,12 @@ class BatchedRound:
         self.m_first = torch.zeros(E, N, md)  # the episode's first one (frozen ablation)
         self.action = torch.zeros(E, N, 2)  # each UAV's latest action (held)
         self.has_first = torch.zeros(E, N, dtype=torch.bool)  # got a message: m_first is real
+        # the radio context (agents.context): the held message's round and its t_k, and the
+        # previous round's t_k
+        self.context = self.agents.context_dim > 0
+        self.m_round = np.full((E, N), -1, dtype=np.int64)
+        self.m_t = np.zeros((E, N))
+        self.t_prev = np.zeros(E)
         if self.track_sources:
             self.src_obs = torch.zeros(E, N, obs_dim)  # the observation behind x_held
             self.src_have = torch.zeros(E, N, dtype=torch.bool)  # x_held is a real one
@@ -203,6 +213,9 @@ class BatchedRound:
         for t in (self.x_held, self.m_held, self.m_first, self.action):
             t[m] = 0.0
         self.has_first[m] = False
+        self.m_round[envs] = -1
+        self.m_t[envs] = 0.0
+        self.t_prev[envs] = 0.0
         if self.track_sources:
             for t in (self.src_obs, self.src_have, self.msg_src_obs, self.msg_src_have,
                       self.msg_src_fly):
@@ -221,10 +234,10 @@ class BatchedRound:
     def step(self, act: Callable | None = None,
              generator: torch.Generator | None = None) -> RoundOut:
         """One control round of every live environment (module docstring). ``act(obs, x,
-        m, flying) -> (E, N, 2)`` chooses the actions from the observations, the
-        embeddings and the messages the heads read (default: the policy's actor,
-        deterministic or sampled from ``generator``); ``generator`` is also the plant's
-        (None: the one its reset kept)."""
+        m, ctx, flying) -> (E, N, 2)`` chooses the actions from the observations, the
+        embeddings, the messages the heads read and the radio context (None when the
+        networks read none) (default: the policy's actor, deterministic or sampled from
+        ``generator``); ``generator`` is also the plant's (None: the one its reset kept)."""
         w = self.world
         live = ~w.done
         flying = live[:, None] & ~w.arrived
@@ -241,13 +254,15 @@ class BatchedRound:
             t_dl = dl.t_end_s
         else:
             head = x.new_zeros(self.E, self.N, 0)
+        ctx = self._context(t_k) if self.context else None
         if act is None and ex is not None:
-            a = torch.from_numpy(ex.act(x.numpy(), head.numpy()))
+            a = torch.from_numpy(ex.act(x.numpy(), head.numpy(),
+                                        None if ctx is None else ctx.numpy()))
         elif act is None:
             a, _ = self.agents.act(x, head, deterministic=self.deterministic,
-                                   generator=generator)
+                                   generator=generator, ctx=ctx)
         else:
-            a = act(obs, x, head, flying)
+            a = act(obs, x, head, ctx, flying)
         a = a * flying[..., None]
         self.action = torch.where(flying[..., None], a, self.action)
         switch = self._switch(f, t_k, t_dl, dl)
@@ -260,8 +275,8 @@ class BatchedRound:
         next_obs, reward, info = w.step(self.action, torch.from_numpy(interval), generator,
                                         switch_s=torch.from_numpy(switch))
         self._book(live.numpy(), f, interval, ul, dl, t_k, switch)
-        return RoundOut(obs, a, next_obs, reward, info, live, flying, interval, t_k, ul, dl,
-                        switch)
+        return RoundOut(obs, a, ctx, next_obs, reward, info, live, flying, interval, t_k, ul,
+                        dl, switch)
 
     def _radio_phases(self, pos, f, flying, obs, x, t_k):
         """Steps 2-4: the uplink phase, the helper, the downlink phase; returns (UL phase,
@@ -282,6 +297,8 @@ class BatchedRound:
         dl = link.phase("dl", pos, f, self.dl_bits, self.dl_power_dbm, self.cap_s["dl"], t_dl0,
                         t_ul)
         got = torch.from_numpy(dl.delivered)
+        self.m_round = np.where(dl.delivered, self.rounds[:, None], self.m_round)
+        self.m_t = np.where(dl.delivered, t_k[:, None], self.m_t)
         self.m_held = torch.where(got[..., None], m, self.m_held)
         self.m_first = torch.where((got & ~self.has_first)[..., None], m, self.m_first)
         self.has_first |= got
@@ -314,6 +331,14 @@ class BatchedRound:
             return torch.where(self.has_first[..., None], self.m_first, self.m_held)
         return self.m_held
 
+    def _context(self, t_k: np.ndarray) -> torch.Tensor:
+        """The radio context ``(E, N, 3)`` at the heads (:mod:`agents.context`): the zero
+        ablation reads as no message ever received; the first round has no last interval."""
+        has = self.has_first.numpy() & (self.ablation != "zero")
+        last = np.where(self.rounds > 0, t_k - self.t_prev, 0.0)
+        return torch.from_numpy(message_context(has, self.rounds[:, None] - self.m_round,
+                                                t_k[:, None] - self.m_t, last[:, None]))
+
     def _switch(self, f, t_k, t_dl, dl: Phase | None) -> np.ndarray:
         """Seconds after t_k at which each UAV's new action takes effect: its DL delivery,
         else the DL phase end (0 without a radio), plus its compute time."""
@@ -325,6 +350,7 @@ class BatchedRound:
         return switch
 
     def _book(self, live, f, interval, ul, dl, t_k, switch) -> None:
+        self.t_prev = np.where(live, t_k, self.t_prev)
         self.rounds += live
         n_fly = f.sum(-1)
         self.flying_rounds += n_fly
@@ -339,7 +365,7 @@ class BatchedRound:
     _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
     _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_round")
     _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
-              "ul_power_dbm", "dl_power_dbm")
+              "ul_power_dbm", "dl_power_dbm", "m_round", "m_t", "t_prev")
 
     def state_dict(self) -> dict:
         """What the round holds between rounds (not the world, which its owner saves), as
