@@ -150,3 +150,29 @@ def test_a_training_that_reads_the_context_stores_it_and_resumes_exactly(tmp_pat
           progress=False)
     a, b = (pd.read_csv(tmp_path / d / LOG).drop(columns=["wall_s"]) for d in ("cut", "whole"))
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_a_long_round_pays_its_state_terms_per_reference_round():
+    """reward_rate_s: r+, r- and the collision cost are rates (a 0.6 s round pays six 0.1 s
+    rounds' worth), the progress term a distance (the same at any length); at the reference
+    length nothing changes, bit for bit."""
+    from cosim.plant.world import World
+
+    cfg = _scenario(CROSSING).world
+    worlds = [World(cfg, n_envs=3) for _ in range(4)]
+    for w in worlds:
+        w.reset(torch.Generator().manual_seed(5))
+    a = torch.full((3, cfg.num_uavs, 2), 0.5)
+    for _ in range(15):  # fly the UAVs towards each other
+        for w in worlds:
+            w.step(a, 0.1)
+    d0 = (worlds[0].position - worlds[0].destination).norm(dim=-1)
+    _, r_once, info = worlds[0].step(a, 0.6)
+    _, r_rate, _ = worlds[1].step(a, 0.6, reward_rate_s=0.1)
+    rw = cfg.reward
+    rp = rw.progress_weight / rw.distance_unit_m * (d0 - info["distance_to_goal_m"])
+    torch.testing.assert_close(r_rate, rp + 6.0 * (r_once - rp), rtol=1e-4, atol=3e-4)
+    assert (info["r_minus"] < 0).any()  # some collision cost is in the comparison
+    _, r_ref, _ = worlds[2].step(a, 0.1, reward_rate_s=0.1)
+    _, r_plain, _ = worlds[3].step(a, 0.1)
+    assert torch.equal(r_ref, r_plain)

@@ -18,6 +18,13 @@ well as arriving, so without it SAC has little reason to fly; it is a potential 
 a detour costs exactly the extra distance it flies.)
 
 ``N`` is ``num_uavs`` (fixed, as in the paper's 1/N); ``min_distance_m`` guards the singularity.
+
+Rounds of different length (training with the radio): ``weight`` (E,) multiplies the terms of
+the state (r+, r-, rc), which are rates per reference round, by the round's length in
+reference rounds; ``rp`` is a difference of distances and counts the same at any length. A
+0.6 s round then pays six rounds' worth of the collision cost it spent near the others,
+instead of one: without it, rounds made long by the radio make risk six times cheaper per
+second than the progress it buys.
 A UAV that is not rewarded (landed before the step, or in a done environment) gets 0.
 """
 
@@ -41,6 +48,7 @@ def reward_terms(
     n_uavs: int,
     scratch: torch.Tensor,
     d_goal_before: torch.Tensor | None = None,
+    weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(reward, r_plus, r_minus)`` ``(E, N)``; ``r_plus`` includes ``rp``, ``r_minus``
     includes ``rc``.
@@ -50,11 +58,15 @@ def reward_terms(
     ``(E, N)``: who earns a reward this step. ``scratch``: a tensor shaped like ``d_m``,
     overwritten (no multi-MB temporary per step). ``d_goal_before`` ``(E, N)``: the distance
     to the own destination at the step's start (needed when ``progress_weight`` > 0).
+    ``weight`` (E,): the state terms' weight (module docstring; None: 1).
     """
     inv_unit = 1.0 / cfg.distance_unit_m
     r_plus = torch.clamp(
         torch.rsqrt(torch.clamp(d_goal, min=cfg.min_distance_m) * inv_unit), max=cfg.goal_cap
     )
+    w = None if weight is None else weight.to(r_plus.dtype)[:, None]
+    if w is not None:
+        r_plus = r_plus * w
     if cfg.progress_weight > 0:
         if d_goal_before is None:
             raise ValueError("progress_weight > 0 needs the distance at the step's start")
@@ -66,6 +78,8 @@ def reward_terms(
     if cfg.collision_penalty > 0:
         ramp = (1.0 - d_m / cfg.safety_radius_m).clamp_(min=0.0).sum(-1)
         r_minus = r_minus - cfg.collision_penalty * ramp
+    if w is not None:
+        r_minus = r_minus * w
     zero = torch.zeros_like(r_plus)
     r_plus = torch.where(rewarded, r_plus, zero)
     r_minus = torch.where(rewarded, r_minus, zero)

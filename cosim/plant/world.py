@@ -222,6 +222,7 @@ class World:
         dt_s: float = 0.1,
         generator: torch.Generator | Sequence[torch.Generator] | None = None,
         switch_s: Any = None,
+        reward_rate_s: float | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
         """Advance ``dt_s`` seconds; ``action`` ``(E, N, ACT_DIM)`` takes effect per UAV at
         ``switch_s`` ``(E, N)`` seconds after the step's start (clamped to ``[0, dt_s]``);
@@ -243,7 +244,8 @@ class World:
         each environment then integrates exactly as it would alone with its own float
         interval (its own number of sub-steps, its own wind draws from a per-environment
         generator), and ``n_substeps`` and ``substep_s`` are ``(E,)`` tensors.
-        """
+        ``reward_rate_s``: the reward's state terms are rates per that many seconds, weighted
+        by each step's length (:mod:`cosim.plant.reward`; None: once per step)."""
         if not self._was_reset:
             raise RuntimeError("call reset() before step()")
         sub = substeps(dt_s, self.cfg.substep_s, self.n_envs, self.device)
@@ -262,7 +264,9 @@ class World:
         timeout = self._advance_clock(live, t0, steps_on, sub.h)
         self.action = torch.where(live[:, None, None], a, self.action)
         last_on = live & (t0 + (sub.count - 1) * sub.h < self.cfg.horizon_s - TIME_EPS_S)
-        end = self._end_of_step(live, rewarded, last_on, d_before)
+        weight = None if reward_rate_s is None else torch.as_tensor(
+            sub.dt, dtype=torch.float64).expand(self.n_envs) / reward_rate_s
+        end = self._end_of_step(live, rewarded, last_on, d_before, weight)
         onsets += end.onsets
         self._metrics.count_round(live)
         return self.observe(), end.reward, self._step_info(
@@ -380,7 +384,7 @@ class World:
 
     def _end_of_step(
         self, live: torch.Tensor, rewarded: torch.Tensor, last_on: torch.Tensor,
-        d_goal_before: torch.Tensor | None = None,
+        d_goal_before: torch.Tensor | None = None, weight: torch.Tensor | None = None,
     ) -> _EndOfStep:
         """The reward on the end-of-step state and the last sub-step's metrics sample (of the
         environments that integrated it, ``last_on``), from one masked distance tensor."""
@@ -389,7 +393,7 @@ class World:
         d_goal = norm2(self.position - self.destination)
         reward, r_plus, r_minus = reward_terms(
             d_goal, d_m, rewarded, self.cfg.reward, self.n_uavs, self._contacts.scratch,
-            d_goal_before)
+            d_goal_before, weight)
         nearest, at_risk, onsets = self._contacts.sample(
             d_m, last_on, active & last_on[:, None], self._metrics)
         return _EndOfStep(reward, r_plus, r_minus, d_goal, active, nearest, at_risk, onsets)
@@ -400,9 +404,7 @@ class World:
     ) -> dict[str, Any]:
         """The ``info`` of :meth:`step`."""
         return {
-            "time_s": self.time_s,
-            "done": self.done,
-            "arrived": self.arrived,
+            "time_s": self.time_s, "done": self.done, "arrived": self.arrived,
             "just_arrived": just_arrived,
             "truncated": timeout[:, None] & ~self.arrived,
             "active": end.active,

@@ -21,7 +21,10 @@ environment at once, as :mod:`cosim.runtime.round` runs it for one episode over 
    its DL delivery (the DL phase end when aborted), plus ``compute_agent_s`` with
    ``control.compute: fixed``; until then it holds its previous action;
 6. the plant integrates Delta = max(T_min, UL + helper compute + DL phase, the last switch)
-   per environment (:meth:`cosim.plant.world.World.step` with one interval per environment).
+   per environment (:meth:`cosim.plant.world.World.step` with one interval per environment);
+   the reward's state terms count per ``control.training_interval_s`` of the round
+   (:mod:`cosim.plant.reward`: a long round costs its collision risk in full, as the
+   discount counts simulated seconds in training).
 
 Without a radio (``none``) steps 2-4 do nothing and the UAVs act on their own state at once.
 
@@ -151,6 +154,7 @@ class BatchedRound:
         self.dl_power_dbm = np.full(self.E, float(radio.downlink.power_dbm))
         c = scenario.control
         self.t_min = float(c.min_interval_s)
+        self.t_ref = float(c.training_interval_s)
         self.compute = c.compute
         self.helper_s = float(c.compute_helper_s) if c.compute == "fixed" else 0.0
         self.agent_s = float(c.compute_agent_s) if c.compute == "fixed" else 0.0
@@ -273,7 +277,8 @@ class BatchedRound:
         interval = np.where(live.numpy(), interval, self.t_min)  # done: inert, any dt
         self.link.advance_to(t_k + interval)
         next_obs, reward, info = w.step(self.action, torch.from_numpy(interval), generator,
-                                        switch_s=torch.from_numpy(switch))
+                                        switch_s=torch.from_numpy(switch),
+                                        reward_rate_s=self.t_ref)
         self._book(live.numpy(), f, interval, ul, dl, t_k, switch)
         return RoundOut(obs, a, ctx, next_obs, reward, info, live, flying, interval, t_k, ul,
                         dl, switch)
