@@ -56,7 +56,7 @@ from cosim.net import wire
 from cosim.plant.world import World
 from helper.method import Method
 
-__all__ = ["BatchedRound", "RoundOut", "refusal"]
+__all__ = ["BatchedRound", "Pending", "RoundOut", "refusal"]
 
 ENGINE_ABLATIONS = ("perfect", "zero", "frozen")
 
@@ -81,6 +81,22 @@ def refusal(scenario, ablation: str | None = None) -> UserError | None:
                          f"{', '.join(ENGINE_ABLATIONS)} (shuffled readdresses frames: use the "
                          "co-simulation)", ablation)
     return None
+
+
+@dataclass
+class Pending:
+    """A round :meth:`BatchedRound.begin` started: what the heads read, and the phases."""
+
+    obs: torch.Tensor  # (E, N, obs_dim) at t_k
+    x: torch.Tensor  # (E, N, embed_dim): the embeddings uploaded
+    head: torch.Tensor  # (E, N, msg_dim): the messages the heads read (held, ablated)
+    ctx: torch.Tensor | None  # (E, N, 3): the radio context, if read
+    live: torch.Tensor  # (E,)
+    flying: torch.Tensor  # (E, N)
+    t_k: np.ndarray
+    t_dl: np.ndarray  # (E,): the DL phase's end (t_k without a radio)
+    ul: Phase | None
+    dl: Phase | None
 
 
 @dataclass
@@ -115,14 +131,18 @@ class BatchedRound:
     networks run as one batch (training; the results agree to float32 rounding). ``record``:
     keep every round's phases (:attr:`phases`, for ``cosim run --engine batched``).
     ``track_sources``: keep what each held message was computed from (training).
-    ``channel_rng``: the random channels' draws.
+    ``channel_rng``: the random channels' draws. ``policy=None`` with ``helper`` (a
+    :class:`helper.HelperBank` or its kind): no actor; the caller uploads its own embeddings
+    (:meth:`begin`) and acts (:meth:`finish`), and the heads' context is always computed (an
+    environment for other learners, :mod:`cosim.envs`).
     The link budgets :attr:`ul_power_dbm` and :attr:`dl_power_dbm` (E,) start at the
     scenario's and may be set per environment (training's distribution over budgets).
     """
 
     def __init__(self, scenario, policy, n_envs: int, *, deterministic: bool = True,
                  exact: bool = False, ablation: str | None = None, record: bool = False,
-                 track_sources: bool = False, channel_rng: np.random.Generator | None = None):
+                 track_sources: bool = False, channel_rng: np.random.Generator | None = None,
+                 helper=None):
         problem = refusal(scenario, ablation)
         if problem is not None:
             raise problem
@@ -130,7 +150,8 @@ class BatchedRound:
         self.ablation = scenario.message.ablation if ablation is None else ablation
         self.E, self.N = int(n_envs), int(scenario.world.num_uavs)
         self.policy = policy
-        self.agents, self.helper = policy.agents, policy.helper
+        self.agents = None if policy is None else policy.agents
+        self.helper = policy.helper if helper is None else helper
         self.deterministic = bool(deterministic)
         if exact and not deterministic:
             raise ValueError("exact=True reproduces the nodes' deterministic actions only")
@@ -138,9 +159,9 @@ class BatchedRound:
         self.world = World(scenario.world, n_envs=self.E)
         radio = scenario.radio
         self.link = BatchedLink(radio, scenario.world.altitude_m, self.E, self.N, channel_rng)
-        self.radio = self.agents.msg_dim > 0
-        d, md = self.agents.embed_dim, self.agents.msg_dim
-        shape = Method.parse(policy.method).message_shape(self.N, md, d)
+        d, md = self.helper.embed_dim, self.helper.message_dim
+        self.radio = md > 0
+        shape = Method.parse(self.helper.name).message_shape(self.N, md, d)
         # what each frame would carry on the wire: the payload (what the paper counts) and
         # the header (cosim.net.wire), and the bits the links time of them
         self.ul_payload_bits, self.ul_header_bits = d * 32, 8 * wire.header_size(1)
@@ -168,7 +189,7 @@ class BatchedRound:
         self.has_first = torch.zeros(E, N, dtype=torch.bool)  # got a message: m_first is real
         # the radio context (agents.context): the held message's round and its t_k, and the
         # previous round's t_k
-        self.context = self.agents.context_dim > 0
+        self.context = self.agents is None or self.agents.context_dim > 0
         self.m_round = np.full((E, N), -1, dtype=np.int64)
         self.m_t = np.zeros((E, N))
         self.t_prev = np.zeros(E)
@@ -179,6 +200,8 @@ class BatchedRound:
             self.msg_src_have = torch.zeros(E, N, N, dtype=torch.bool)
             self.msg_src_fly = torch.zeros(E, N, N, dtype=torch.bool)  # flying mask then
             self.msg_round = torch.full((E, N), -1, dtype=torch.int64)  # computed in round
+            self.src_round = torch.full((E, N), -1, dtype=torch.int64)  # round of x_held
+            self.msg_src_round = torch.full((E, N, N), -1, dtype=torch.int64)
         # per environment, since its episode began: rounds, the (flying UAV, round) pairs the
         # stale counts are of, and the intervals' sum
         self.rounds = np.zeros(E, dtype=np.int64)
@@ -225,6 +248,8 @@ class BatchedRound:
                       self.msg_src_fly):
                 t[m] = False if t.dtype == torch.bool else 0.0
             self.msg_round[m] = -1
+            self.src_round[m] = -1
+            self.msg_src_round[m] = -1
         if self.record and env_mask is None:
             self.phases = []
         return obs
@@ -242,6 +267,24 @@ class BatchedRound:
         embeddings, the messages the heads read and the radio context (None when the
         networks read none) (default: the policy's actor, deterministic or sampled from
         ``generator``); ``generator`` is also the plant's (None: the one its reset kept)."""
+        p = self.begin()
+        ex = self._exact_actor
+        if act is None and ex is not None:
+            a = torch.from_numpy(ex.act(p.x.numpy(), p.head.numpy(),
+                                        None if p.ctx is None else p.ctx.numpy()))
+        elif act is None:
+            a, _ = self.agents.act(p.x, p.head, deterministic=self.deterministic,
+                                   generator=generator, ctx=p.ctx)
+        else:
+            a = act(p.obs, p.x, p.head, p.ctx, p.flying)
+        return self.finish(p, a, generator)
+
+    @torch.no_grad()
+    def begin(self, x: torch.Tensor | None = None) -> Pending:
+        """Steps 1-4 of a round, up to what the heads read: the observations at t_k, the
+        uplinks of the embeddings ``x`` (E, N, embed_dim) (default: the policy's encoder on
+        the observations), the helper's messages, the downlinks. :meth:`finish` with the
+        actions completes the round."""
         w = self.world
         live = ~w.done
         flying = live[:, None] & ~w.arrived
@@ -250,7 +293,9 @@ class BatchedRound:
         pos = w.position.double().numpy()
         obs = w.observe()
         ex = self._exact_actor
-        x = self.agents.actor_embed(obs) if ex is None else torch.from_numpy(ex.embed(obs.numpy()))
+        if x is None:
+            x = (self.agents.actor_embed(obs) if ex is None
+                 else torch.from_numpy(ex.embed(obs.numpy())))
         ul = dl = None
         t_dl = t_k
         if self.radio:
@@ -259,14 +304,17 @@ class BatchedRound:
         else:
             head = x.new_zeros(self.E, self.N, 0)
         ctx = self._context(t_k) if self.context else None
-        if act is None and ex is not None:
-            a = torch.from_numpy(ex.act(x.numpy(), head.numpy(),
-                                        None if ctx is None else ctx.numpy()))
-        elif act is None:
-            a, _ = self.agents.act(x, head, deterministic=self.deterministic,
-                                   generator=generator, ctx=ctx)
-        else:
-            a = act(obs, x, head, ctx, flying)
+        return Pending(obs, x, head, ctx, live, flying, t_k, t_dl, ul, dl)
+
+    @torch.no_grad()
+    def finish(self, p: Pending, a: torch.Tensor,
+               generator: torch.Generator | None = None) -> RoundOut:
+        """Steps 5-6 of the round :meth:`begin` started: the actions ``a`` (E, N, 2) switch at
+        their switch times (UAVs not flying: ignored), the plant integrates the interval."""
+        w, live, flying, t_k, t_dl, ul, dl = (self.world, p.live, p.flying, p.t_k, p.t_dl,
+                                              p.ul, p.dl)
+        f = flying.numpy()
+        obs, ctx = p.obs, p.ctx
         a = a * flying[..., None]
         self.action = torch.where(flying[..., None], a, self.action)
         switch = self._switch(f, t_k, t_dl, dl)
@@ -295,6 +343,8 @@ class BatchedRound:
         if self.track_sources:
             self.src_obs = torch.where(got_ul[..., None], obs, self.src_obs)
             self.src_have |= got_ul
+            self.src_round = torch.where(got_ul, torch.from_numpy(self.rounds.copy())[:, None],
+                                         self.src_round)
         m = self._messages(flying)
         t_dl0 = t_ul + self.helper_s
         if self.helper_s > 0.0:
@@ -313,6 +363,8 @@ class BatchedRound:
             self.msg_src_have = torch.where(got[..., None], self.src_have[:, None],
                                             self.msg_src_have)
             self.msg_src_fly = torch.where(got[..., None], flying[:, None], self.msg_src_fly)
+            self.msg_src_round = torch.where(got[..., None], self.src_round[:, None],
+                                             self.msg_src_round)
             self.msg_round = torch.where(got, torch.from_numpy(self.rounds.copy())[:, None],
                                          self.msg_round)
         link.settle("ul", ul, t_ul)
@@ -368,7 +420,8 @@ class BatchedRound:
 
     # ------------------------------------------------------------------ checkpoints
     _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
-    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_round")
+    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_round",
+                "src_round", "msg_src_round")
     _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
               "ul_power_dbm", "dl_power_dbm", "m_round", "m_t", "t_prev")
 
