@@ -134,7 +134,8 @@ class BatchedRound:
     ``channel_rng``: the random channels' draws. ``policy=None`` with ``helper`` (a
     :class:`helper.HelperBank` or its kind): no actor; the caller uploads its own embeddings
     (:meth:`begin`) and acts (:meth:`finish`), and the heads' context is always computed (an
-    environment for other learners, :mod:`cosim.envs`).
+    environment for other learners, :mod:`cosim.envs`). ``context``: compute the radio context
+    (None: when the policy's heads read it; the default actor reads it only then).
     The link budgets :attr:`ul_power_dbm` and :attr:`dl_power_dbm` (E,) start at the
     scenario's and may be set per environment (training's distribution over budgets).
     """
@@ -142,7 +143,7 @@ class BatchedRound:
     def __init__(self, scenario, policy, n_envs: int, *, deterministic: bool = True,
                  exact: bool = False, ablation: str | None = None, record: bool = False,
                  track_sources: bool = False, channel_rng: np.random.Generator | None = None,
-                 helper=None):
+                 helper=None, context: bool | None = None):
         problem = refusal(scenario, ablation)
         if problem is not None:
             raise problem
@@ -189,7 +190,8 @@ class BatchedRound:
         self.has_first = torch.zeros(E, N, dtype=torch.bool)  # got a message: m_first is real
         # the radio context (agents.context): the held message's round and its t_k, and the
         # previous round's t_k
-        self.context = self.agents is None or self.agents.context_dim > 0
+        self.context = (self.agents is None or self.agents.context_dim > 0) if context is None \
+            else bool(context)
         self.m_round = np.full((E, N), -1, dtype=np.int64)
         self.m_t = np.zeros((E, N))
         self.t_prev = np.zeros(E)
@@ -269,12 +271,13 @@ class BatchedRound:
         ``generator``); ``generator`` is also the plant's (None: the one its reset kept)."""
         p = self.begin()
         ex = self._exact_actor
+        ctx = p.ctx if act is not None or self.agents.context_dim else None
         if act is None and ex is not None:
             a = torch.from_numpy(ex.act(p.x.numpy(), p.head.numpy(),
-                                        None if p.ctx is None else p.ctx.numpy()))
+                                        None if ctx is None else ctx.numpy()))
         elif act is None:
             a, _ = self.agents.act(p.x, p.head, deterministic=self.deterministic,
-                                   generator=generator, ctx=p.ctx)
+                                   generator=generator, ctx=ctx)
         else:
             a = act(p.obs, p.x, p.head, p.ctx, p.flying)
         return self.finish(p, a, generator)
