@@ -2,9 +2,9 @@
 
 ``netmodel`` imports nothing of ours; ``agents`` and ``helper`` never import each other nor
 ``cosim``; nothing imports ``cosim.cli``; inside ``cosim`` the layers point one way
-(cli -> jobs -> runtime -> net, link, plant, trace -> scenario and the shared leaves) and no two
-modules import each other, directly or round a circle. Imports inside functions count: a lazy
-import is still a dependency.
+(cli -> jobs, envs -> runtime -> net, link, plant, trace -> scenario and the shared leaves)
+and no two modules import each other, directly or round a circle. Imports inside functions
+count: a lazy import is still a dependency.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ MAX_LINES = 470  # DESIGN: "a module stays under ~450 lines"
 # inside cosim: a module may import its own layer's siblings (without a circle) and lower layers
 LAYER = {
     "cosim.cli": 5,
-    "cosim.jobs": 4,
+    "cosim.jobs": 4, "cosim.envs": 4,
     "cosim.runtime": 3,
     "cosim.net": 2, "cosim.link": 2, "cosim.plant": 2, "cosim.trace": 2,
     "cosim.scenario": 1, "cosim.policy": 1, "cosim.atomic": 1, "cosim.provenance": 1,
