@@ -29,6 +29,7 @@ from agents.context import CONTEXT_DIM
 from agents.spaces import OBS_DIM
 from cosim.dotted import apply_overrides
 from cosim.errors import ScenarioError, short_repr, shorten
+from cosim.scenario_energy import EnergyConfig
 from cosim.scenario_radio import RadioConfig
 from cosim.scenario_scale import scale_crossing_to_n
 from cosim.scenario_training import TrainingConfig
@@ -252,6 +253,7 @@ class Scenario(Section):
     message: MessageConfig = MessageConfig()
     training: TrainingConfig = TrainingConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
+    energy: EnergyConfig = EnergyConfig()
     sweep: dict[str, list[Any]] = Field(
         default_factory=dict,
         description="dotted key (or method, seed) -> list of values; the cartesian product",
@@ -305,6 +307,10 @@ class Scenario(Section):
                 f"the area reaches {far:.0f} m from the BS; UMi-AV is valid to 4000 m",
             )
         return self
+
+    @model_serializer(mode="wrap")
+    def _default_energy_left_out(self, handler):  # (its defaults are left out of it)
+        return without_defaults(handler(self), {"energy": {}})
 
     def short_hash(self) -> str:
         """Content hash of the configuration (without the sweep block)."""
