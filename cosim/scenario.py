@@ -409,16 +409,20 @@ def _check_sweep(scn: Scenario, source: str) -> None:
 
 
 def _resolve_key(base: dict, key: str, source: str) -> None:
+    """A swept key names a key of the scenario: of its serialized form, or of the schema (a
+    key whose default the serialization leaves out, e.g. control.compute, energy.*)."""
     if key in SWEEP_SPECIAL_KEYS:
         return
     node: Any = base
+    fields: dict = Scenario.model_fields
     walked = []
     for part in key.split("."):
         walked.append(part)
-        if not isinstance(node, dict) or part not in node:
+        if not ((isinstance(node, dict) and part in node) or part in fields):
             raise ScenarioError(f"sweep.{key}", f"unknown key {short_repr('.'.join(walked))}",
                                 source=source)
-        node = node[part]
+        node = node.get(part) if isinstance(node, dict) else None
+        fields = getattr(fields[part].annotation, "model_fields", {}) if part in fields else {}
 
 
 def expand(scn: Scenario) -> list[tuple[dict[str, Any], Scenario]]:
