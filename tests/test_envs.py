@@ -253,3 +253,31 @@ def test_pettingzoo_is_the_same_round_as_torchrl():
         obs, rew, *_ = pz.step({f"uav_{i}": a[0, i].numpy() for i in range(N)})
         td = step(tr, td, a)
         assert rew["uav_0"] == float(td["agents", "reward"][0, 0])
+
+
+def test_the_example_trains_and_writes_its_outputs(tmp_path):
+    """examples/train_mappo_raw.py end to end at a toy size: one batch, then its curve and
+    its message ablation (the long run is the lead's)."""
+    pytest.importorskip("torchrl")
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "train_mappo_raw", ROOT / "examples" / "train_mappo_raw.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    import sys
+
+    argv = ["train_mappo_raw.py", "--minutes", "0", "--envs", "4", "--steps", "4",
+            "--eval-episodes", "2", "--ablation-episodes", "2", "--hidden", "16",
+            "--out", str(tmp_path), "--set", f"world.num_uavs={N}", "--set",
+            "world.horizon_s=4"]
+    old, sys.argv = sys.argv, argv
+    try:
+        example.main()
+    finally:
+        sys.argv = old
+    for name in ("curve.csv", "curve.png", "ablation.csv", "policy.pt"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = (tmp_path / "ablation.csv").read_text().splitlines()
+    assert rows[0].startswith("vectors,") and [r.split(",")[0] for r in rows[1:]] == [
+        "delivered", "zeroed"]
