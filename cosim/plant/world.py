@@ -117,6 +117,7 @@ class World:
         self._contacts = Contacts(E, N, cfg.collision_radius_m, dtype, self.device)
         self._metrics = EpisodeMetrics(E, N, self.device)
         self._generator: torch.Generator | list[torch.Generator] | None = None
+        self.on_substep: Any = None  # an observer of the sub-steps (plant.flight_energy)
         self._was_reset = False
 
     # ------------------------------------------------------------------ helpers
@@ -360,6 +361,8 @@ class World:
             w = w_new
             p1 = p1 + disp
         p1, v1, newly = self._land(i, h_t, moving, p, v, p1, v1)
+        if self.on_substep is not None:
+            self.on_substep(self, i, h_t, moving, v, v1, newly)
         m3 = moving[..., None]
         self.position = torch.where(m3, p1, p)
         self.velocity = torch.where(m3, v1, v)
@@ -406,16 +409,12 @@ class World:
         return {
             "time_s": self.time_s, "done": self.done, "arrived": self.arrived,
             "just_arrived": just_arrived,
-            "truncated": timeout[:, None] & ~self.arrived,
-            "active": end.active,
+            "truncated": timeout[:, None] & ~self.arrived, "active": end.active,
             "arrival_time_s": self.arrival_time_s,
             "distance_to_goal_m": end.d_goal,
-            "nearest_m": end.nearest.masked_fill(~end.active, math.inf),
-            "at_risk": end.at_risk,
-            "r_plus": end.r_plus,
-            "r_minus": end.r_minus,
-            "collision_onsets": onsets,
-            "wind_mps": self.wind_mps,
+            "nearest_m": end.nearest.masked_fill(~end.active, math.inf), "at_risk": end.at_risk,
+            "r_plus": end.r_plus, "r_minus": end.r_minus,
+            "collision_onsets": onsets, "wind_mps": self.wind_mps,
             "n_substeps": n_sub,
             "substep_s": h,
         }
