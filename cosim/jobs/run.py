@@ -4,7 +4,8 @@ Output directory (every file written atomically)::
 
     episodes.csv        one row per episode (metrics, stale fractions, energy, settings)
     messages.parquet    one row per UL/DL transfer: the /link fields + episode
-    energy.csv          joules per episode, UAV and direction
+    energy.csv          joules per episode, UAV and direction; each UAV's episode totals
+                        (radio UL and DL, flight, computing) on its ul row
     traces/episode_XXX.mcap   /link, /round, /uav/poses, /uav/state, /helper/attention, /drops
     logs/               the node processes' output (--processes only)
     manifest.json       scenario (hash + resolved), method, policy + sha256, seeds, versions,
@@ -55,7 +56,8 @@ EPISODE_COLUMNS = (
     "episode", "method", "num_uavs", "ul_power_dbm", "dl_power_dbm", "bandwidth_hz",
     "scenario_seed", "seed", "travel_time_mean_s", "travel_time_max_s", "arrived_fraction",
     "collision_risk", "collision_events", "rounds", "mean_interval_s", "stale_ul_fraction",
-    "stale_dl_fraction", "energy_ul_j", "energy_dl_j", "sim_time_s", "wall_s", "dtype",
+    "stale_dl_fraction", "energy_ul_j", "energy_dl_j", "energy_flight_j", "energy_compute_j",
+    "sim_time_s", "wall_s", "dtype",
     "ablation", "transport", "lost_ul", "lost_dl", "lost_act", "drops", "node_drops",
 )
 # "seed" is the episode's own seed (derived from scenario_seed and the episode index).
@@ -72,7 +74,9 @@ def episode_row(scn, res: EpisodeResult, transport: str) -> dict[str, Any]:
         "collision_events": s["collision_events"], "rounds": res.rounds,
         "mean_interval_s": res.mean_interval_s, "stale_ul_fraction": res.stale_ul_fraction,
         "stale_dl_fraction": res.stale_dl_fraction, "energy_ul_j": res.energy_ul_j,
-        "energy_dl_j": res.energy_dl_j, "sim_time_s": res.sim_time_s, "wall_s": res.wall_s,
+        "energy_dl_j": res.energy_dl_j, "energy_flight_j": res.energy_flight_j,
+        "energy_compute_j": res.energy_compute_j,
+        "sim_time_s": res.sim_time_s, "wall_s": res.wall_s,
         "dtype": scn.message.dtype, "ablation": scn.message.ablation, "transport": transport,
         "lost_ul": res.lost["ul"], "lost_dl": res.lost["dl"], "lost_act": res.lost["act"],
         "drops": int(sum(res.drops.values())),  # what the orchestrator refused itself
@@ -97,6 +101,30 @@ def _energy_rows(res: EpisodeResult) -> list[dict[str, Any]]:
     return rows
 
 
+UAV_ENERGY_COLUMNS = ("energy_ul_j", "energy_dl_j", "energy_flight_j", "energy_compute_j")
+
+
+def with_uav_totals(energy, results: list[EpisodeResult]):
+    """``energy.csv`` with each UAV's episode totals in joules (:data:`UAV_ENERGY_COLUMNS`:
+    its uplinks, the BS's downlinks to it, its flight, its computing with its share of the
+    helper's) on the UAV's ``ul`` row, empty on its ``dl`` row: a sum over any rows counts
+    each once. Both engines' tables go through here."""
+    totals = {}
+    for r in results:
+        n = r.energy_j.shape[0]
+        flight = np.full(n, np.nan) if r.flight_energy_j is None else r.flight_energy_j
+        compute = np.full(n, np.nan) if r.compute_energy_j is None else r.compute_energy_j
+        for u in range(n):
+            totals[(r.index, u)] = (float(r.energy_j[u, 0]), float(r.energy_j[u, 1]),
+                                    float(flight[u]), float(compute[u]))
+    energy = energy.copy()
+    keys = list(zip(energy["episode"].tolist(), energy["uav"].tolist(), strict=True))
+    ul = (energy["direction"] == "ul").to_numpy()
+    for i, col in enumerate(UAV_ENERGY_COLUMNS):
+        energy[col] = [totals[k][i] if on else np.nan for k, on in zip(keys, ul, strict=True)]
+    return energy
+
+
 def _fmt(x: Any, digits: int = 3) -> str:
     if isinstance(x, float):
         return "nan" if not math.isfinite(x) else f"{x:.{digits}g}"
@@ -109,7 +137,8 @@ def _report(scn, rows: list[dict], manifest: dict) -> str:
             ("collision_risk", "collision risk"), ("collision_events", "events"),
             ("rounds", "rounds"), ("mean_interval_s", "interval [s]"),
             ("stale_ul_fraction", "stale UL"), ("stale_dl_fraction", "stale DL"),
-            ("energy_ul_j", "E UL [J]"), ("energy_dl_j", "E DL [J]")]
+            ("energy_ul_j", "E UL [J]"), ("energy_dl_j", "E DL [J]"),
+            ("energy_flight_j", "E flight [J]"), ("energy_compute_j", "E compute [J]")]
     lines = [
         f"# uav-cosim run: {scn.name} ({scn.method})", "",
         f"- {scn.world.num_uavs} UAVs; UL {scn.radio.uplink.power_dbm:g} dBm, "
@@ -132,8 +161,22 @@ def _report(scn, rows: list[dict], manifest: dict) -> str:
               "samples with the nearest other UAV closer than the collision radius. Stale: "
               "fraction of (flying UAV, round) messages not delivered in their round (aborted "
               "at the cap or lost; landed UAVs send nothing). "
-              "Energy: P_T x airtime summed over the episode (UL: the UAVs, DL: the BS).", ""]
+              "Energy: P_T x airtime summed over the episode (UL: the UAVs, DL: the BS); "
+              "flight: the energy.flight_model's propulsion power integrated until each UAV "
+              "lands; compute: the power of energy.compute_*_w for the time control.compute "
+              "charges.", ""]
+    share = _radio_share(rows)
+    if share is not None:
+        lines += [f"Radio (UL + DL) share of the missions' energy: {share:.3g} % "
+                  f"({scn.energy.flight_model} flight model).", ""]
     return "\n".join(lines)
+
+
+def _radio_share(rows: list[dict]) -> float | None:
+    """The radio's share (%) of the energy the episodes spent: radio, flight and computing."""
+    radio = sum(r["energy_ul_j"] + r["energy_dl_j"] for r in rows)
+    total = radio + sum(r["energy_flight_j"] + r["energy_compute_j"] for r in rows)
+    return 100.0 * radio / total if rows and math.isfinite(total) and total > 0 else None
 
 
 def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict,
@@ -155,7 +198,7 @@ def write_outputs(out: Path, scn, results: list[EpisodeResult], manifest: dict,
         energy = pd.DataFrame([row for r in results for row in _energy_rows(r)],
                               columns=["episode", "uav", "direction", "energy_j", "transfers",
                                        "airtime_s"])
-    write_csv_atomic(energy, out / "energy.csv")
+    write_csv_atomic(with_uav_totals(energy, results), out / "energy.csv")
     manifest = {**manifest, "episodes_completed": len(results),
                 "episode_seeds": [r.seed for r in results]}
     write_json_atomic(out / "manifest.json", manifest)

@@ -19,9 +19,10 @@ import numpy as np
 import pandas as pd
 import torch
 
+from cosim.plant.flight_energy import FlightMeter
 from cosim.plant.metrics import summarize
 from cosim.runtime.batched import BatchedRound
-from cosim.runtime.options import EpisodeResult, episode_seed
+from cosim.runtime.options import EpisodeResult, compute_energy_j, episode_seed
 from cosim.trace.schemas import LINK_FIELDS, LINK_NULLABLE_FLOAT_FIELDS
 
 __all__ = ["fly_batched", "messages_frame", "energy_frame"]
@@ -37,12 +38,15 @@ def fly_batched(scn, policy, episodes: int, on_round=None) -> tuple[list[Episode
     seeds = [episode_seed(scn.seed, e) for e in range(episodes)]
     rng = np.random.default_rng(np.random.SeedSequence([int(scn.seed), _CHANNEL_STREAM]))
     rnd = BatchedRound(scn, policy, episodes, exact=True, record=True, channel_rng=rng)
+    flight = FlightMeter(rnd.world, scn.energy)  # the co-simulation's meter, on every episode
+    compute_s = np.zeros((2, episodes, rnd.N))  # agents', helper's share (run.py's order)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as the co-simulation's nodes: small ops, no thread hand-offs
     try:
         t0 = time.perf_counter()
         rnd.reset([torch.Generator().manual_seed(s) for s in seeds])
         while not bool(rnd.done.all()):
+            _book_compute(rnd, compute_s)
             rnd.step()
             if on_round is not None:
                 on_round(int(rnd.done.sum()))
@@ -63,8 +67,23 @@ def fly_batched(scn, policy, episodes: int, on_round=None) -> tuple[list[Episode
             stale_ul_fraction=float(stale_ul[e]), stale_dl_fraction=float(stale_dl[e]),
             energy_j=rnd.link.energy_j[e].copy(), records=[], rounds_log=[],
             lost={"ul": 0, "dl": 0, "act": 0, "att": 0}, drops={}, drop_log=[],
-            transit_s=[]))
+            transit_s=[], flight_energy_j=flight.energy_j[e].numpy().copy(),
+            compute_energy_j=compute_energy_j(scn.energy, compute_s[0, e], compute_s[1, e])))
     return results, rnd
+
+
+def _book_compute(rnd: BatchedRound, compute_s: np.ndarray) -> None:
+    """Before a round: the compute seconds it will put on the clock per UAV flying in it (the
+    round's own flying mask), as the co-simulation books them (``round._book_compute``): each
+    agent's ``compute_agent_s``, and the helper's ``compute_helper_s`` (with a radio) split
+    evenly among the flying UAVs."""
+    if rnd.compute == "none":
+        return
+    f = (~rnd.world.done[:, None] & ~rnd.world.arrived).numpy()
+    n = f.sum(-1)
+    compute_s[0] += np.where(f, rnd.agent_s, 0.0)
+    helper_s = rnd.helper_s if rnd.radio else 0.0
+    compute_s[1] += np.where(f, helper_s / np.maximum(n, 1)[:, None], 0.0)
 
 
 def _intervals(rnd: BatchedRound) -> list[list[float]]:

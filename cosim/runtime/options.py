@@ -12,7 +12,7 @@ from cosim.net.auth import TlsFiles
 from cosim.net.endpoints import is_tls, with_config
 from cosim.net.processes import DEFAULT_AGENTS_PER_PROCESS
 
-__all__ = ["RuntimeOptions", "RoundInfo", "EpisodeResult", "episode_seed"]
+__all__ = ["RuntimeOptions", "RoundInfo", "EpisodeResult", "episode_seed", "compute_energy_j"]
 
 
 def episode_seed(base_seed: int, episode: int) -> int:
@@ -99,6 +99,9 @@ class EpisodeResult:
     # reason -> count, as the nodes reported them: unverifiable (a peer that holds the run's
     # credentials could forge reports), so kept apart from ``drops``
     node_drops: dict[str, int] = field(default_factory=dict)
+    # (N,) joules: flight (cosim.plant.flight_energy) and computing (compute_energy_j)
+    flight_energy_j: np.ndarray | None = None
+    compute_energy_j: np.ndarray | None = None
 
     @property
     def energy_ul_j(self) -> float:
@@ -107,3 +110,25 @@ class EpisodeResult:
     @property
     def energy_dl_j(self) -> float:
         return float(self.energy_j[:, 1].sum())
+
+    @property
+    def energy_flight_j(self) -> float:
+        return _total(self.flight_energy_j)
+
+    @property
+    def energy_compute_j(self) -> float:
+        return _total(self.compute_energy_j)
+
+
+def _total(per_uav: np.ndarray | None) -> float:
+    return float("nan") if per_uav is None else float(np.sum(per_uav))
+
+
+def compute_energy_j(energy, agent_s: np.ndarray, helper_share_s: np.ndarray) -> np.ndarray:
+    """Each UAV's computing energy (J) under the scenario's ``energy`` section: its agent's
+    compute seconds at ``compute_agent_w`` plus its share of the helper's at
+    ``compute_helper_w`` (the helper's time of a round split evenly among the UAVs flying in
+    it); the seconds are those ``control.compute`` put on the clock, summed over the episode
+    in round order (both engines add the same numbers in the same order)."""
+    return (float(energy.compute_agent_w) * np.asarray(agent_s, dtype=float)
+            + float(energy.compute_helper_w) * np.asarray(helper_share_s, dtype=float))

@@ -87,6 +87,10 @@ class EpisodeState:
     stale_dl: int = 0
     flying_rounds: int = 0  # (flying UAV, round) pairs: what the stale fractions count
     intervals: list = field(default_factory=list)
+    flight: Any = None  # the world's FlightMeter (cosim.plant.flight_energy)
+    # (N,): compute seconds on the clock: each agent's, and its share of the helper's
+    agent_compute_s: np.ndarray | None = None
+    helper_share_s: np.ndarray | None = None
 
 
 @dataclass
@@ -333,6 +337,7 @@ def bookkeep(ctx: RoundContext, ep: EpisodeState, r: RoundState, t_wall: float) 
     if ep.want_att and "att" not in inbox.buffers["att"]:
         ep.lost["att"] += 1
     ep.flying_rounds += len(r.flying)
+    _book_compute(ep, r)
     wall_round = time.perf_counter() - t_wall
     acted = sorted(set(inbox.only("act", r.answered)))
     agent_s = r.agent_s[acted] if acted else np.zeros(1)
@@ -354,6 +359,16 @@ def bookkeep(ctx: RoundContext, ep: EpisodeState, r: RoundState, t_wall: float) 
         if att is not None:
             ep.trace.attention(r.k, r.t_ul, ctx.method, att[0].array)
     return wall_round
+
+
+def _book_compute(ep: EpisodeState, r: RoundState) -> None:
+    """The round's compute seconds (``control.compute``), per UAV: its agent's, and the
+    helper's split evenly among the flying UAVs (their computing energy:
+    :func:`cosim.runtime.options.compute_energy_j`)."""
+    if ep.agent_compute_s is None or not r.flying:
+        return
+    ep.agent_compute_s += r.agent_s
+    ep.helper_share_s[r.flying] += r.helper_s / len(r.flying)
 
 
 def _transport_times(ep: EpisodeState, r: RoundState) -> None:

@@ -80,9 +80,16 @@ from cosim.net.auth import Credentials
 from cosim.net.bus import Bus, DirectBus, ZenohBus
 from cosim.net.host import NodePlan
 from cosim.net.keys import Keys
+from cosim.plant.flight_energy import FlightMeter
 from cosim.plant.world import World
 from cosim.runtime.inbox import Inbox, expectations, inbox_routes
-from cosim.runtime.options import EpisodeResult, RoundInfo, RuntimeOptions, episode_seed
+from cosim.runtime.options import (
+    EpisodeResult,
+    RoundInfo,
+    RuntimeOptions,
+    compute_energy_j,
+    episode_seed,
+)
 from cosim.runtime.round import EpisodeState, RoundContext, control_frame, run_round, trace_poses
 from cosim.trace.writer import TraceWriter
 from helper.method import Method
@@ -288,6 +295,7 @@ class Runtime:
         self._inbox(LinkEmulator(), None).drain()  # stragglers of an earlier episode: discarded
         with torch.inference_mode():  # the plant is data, never differentiated (round.py)
             world = World(self.params, n_envs=1)
+            flight = FlightMeter(world, self.scenario.energy)
             world.reset(torch.Generator().manual_seed(seed))
         link = LinkEmulator(self.n, self._channel(seed))
         ep = EpisodeState(
@@ -296,7 +304,8 @@ class Runtime:
             want_att=tw is not None and self._send_attention(),
             # the shuffled ablation's own stream: starts, wind and channel stay the perfect run's
             shuffle_rng=np.random.default_rng(np.random.SeedSequence([seed, 3])),
-            t0_wall=time.perf_counter())
+            t0_wall=time.perf_counter(), flight=flight,
+            agent_compute_s=np.zeros(self.n), helper_share_s=np.zeros(self.n))
         self._reset_nodes(ep.want_att)
         return ep
 
@@ -329,4 +338,7 @@ class Runtime:
             lost=dict(ep.lost), drops=dict(inbox.drops), drop_log=list(inbox.drop_log),
             transit_s=list(inbox.transit), stage_wall_s=dict(ep.stage_wall_s),
             node_drops=dict(inbox.node_drops),
+            flight_energy_j=ep.flight.energy_j[0].numpy().copy(),
+            compute_energy_j=compute_energy_j(self.scenario.energy, ep.agent_compute_s,
+                                              ep.helper_share_s),
         )
