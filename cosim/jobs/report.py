@@ -7,6 +7,7 @@ writes report.md, a self-contained report.html and PNG figures into DIR/report/
 - fig6_vs_<param>.png: travel time, collision risk, arrived fraction and communication energy
   versus the base-station power (and bandwidth when swept), one line per method (and message
   ablation, when the run swept `message.ablation`), 95% bands over seeds;
+- energy.png: a mission's energy, radio beside flight and computing (:mod:`cosim.jobs.fig_energy`);
 - fig4_training.png: reward and collision risk versus training episode per method;
 - fig5_trajectories.png: one episode per method from the clustered start (the scenario's own
   start when it is the crossing start) with attention arrows;
@@ -30,6 +31,7 @@ import pandas as pd
 
 from cosim.atomic import write_text_atomic
 from cosim.errors import UserError
+from cosim.jobs.fig_energy import fig_energy
 from cosim.jobs.figures import (  # noqa: F401  (re-exported: the report's public names)
     ABLATION_ORDER,
     METHOD_LABEL,
@@ -270,6 +272,9 @@ def _draw_figures(data: RunData, training_logs, rollouts, scenario,
     for x in data.swept:
         figures.append((f"Fig. 6 — versus {SWEEP_AXES[x][0]}",
                         fig_versus(ep, x, figdir / f"fig6_vs_{x}.png")))
+    energy = fig_energy(ep, figdir / "energy.png")
+    if energy is not None:
+        figures.append(("Energy per mission: radio, flight and computing", energy))
     if training_logs:
         figures.append(("Fig. 4 — training curves", fig_training(training_logs,
                                                                   figdir / "fig4_training.png")))
