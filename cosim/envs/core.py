@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cosim.envs.subset import begin_subset, merge
+from cosim.envs.subset import merge
 from cosim.errors import UserError
 from cosim.policy import Policy, load_shipped
 from cosim.runtime.batched import BatchedRound, Pending
@@ -182,7 +182,7 @@ class RadioEnvCore:
         elif bool(mask.any()):
             rnd.reset(self.generator, env_mask=mask)
             self.vectors[mask] = 0.0
-            self.pending = merge(self.pending, begin_subset(rnd, mask, self._uplink()), mask)
+            self.pending = merge(self.pending, rnd.begin(self._uplink(), only=mask), mask)
         return self.observe()
 
     def step(self, action: torch.Tensor) -> Step:

@@ -1,13 +1,10 @@
-"""A new round for some environments of a batched round while the others' rounds are open.
+"""One open round from two: a partial reset's new rounds and the others' open ones.
 
-:meth:`cosim.runtime.batched.BatchedRound.begin` starts a round for every live environment at
-once. An environment wrapper must also restart a subset (TorchRL's partial ``_reset``: the
-environments that ended, or that a transform truncated) while the others wait, their current
-round begun, for their actions. :func:`begin_subset` begins a round for ``mask`` only: the
-others are marked done for the call, so that ``begin`` leaves them untouched (no transfer, no
-book, no held message changes), and their clocks are put back (the helper's fixed compute
-time moves every clock, even of an environment that sent nothing). :func:`merge` then takes
-the new round's rows for ``mask`` and keeps the open round's for the others.
+An environment wrapper must restart a subset (TorchRL's partial ``_reset``: the environments
+that ended, or that a transform truncated) while the others wait, their current round begun,
+for their actions. ``BatchedRound.begin(x, only=mask)`` begins a round for ``mask`` alone
+(the others untouched); :func:`merge` then takes the new round's rows for ``mask`` and keeps
+the open round's for the others.
 """
 
 from __future__ import annotations
@@ -18,21 +15,9 @@ import numpy as np
 import torch
 
 from cosim.link.batched import Phase
-from cosim.runtime.batched import BatchedRound, Pending
+from cosim.runtime.batched import Pending
 
-__all__ = ["begin_subset", "merge"]
-
-
-def begin_subset(rnd: BatchedRound, mask: torch.Tensor, x: torch.Tensor | None) -> Pending:
-    """``rnd.begin(x)`` for the environments of ``mask`` (bool ``(E,)``) alone."""
-    world, link = rnd.world, rnd.link
-    done, now = world.done, link.now.copy()
-    world.done = done | ~mask
-    try:
-        return rnd.begin(x)
-    finally:
-        world.done = done
-        link.now = np.where(mask.numpy(), link.now, now)
+__all__ = ["merge"]
 
 
 def _rows(mask: np.ndarray, new, old):

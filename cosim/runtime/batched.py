@@ -182,16 +182,21 @@ class BatchedRound:
         self.agent_s = float(c.compute_agent_s) if c.compute == "fixed" else 0.0
         self.record = bool(record)
         self.track_sources = bool(track_sources)
-        E, N, obs_dim = self.E, self.N, scenario.world.obs_dim
+        # the radio context (agents.context): computed when the heads read it
+        self.context = (self.agents is None or self.agents.context_dim > 0) if context is None \
+            else bool(context)
+        self._hold(d, md, scenario.world.obs_dim)
+        self.phases: list = []
+
+    def _hold(self, d: int, md: int, obs_dim: int) -> None:
+        """What the round holds between rounds, all environments at their episode's start."""
+        E, N = self.E, self.N
         self.x_held = torch.zeros(E, N, d)  # the helper's copy of each UAV's embedding
         self.m_held = torch.zeros(E, N, md)  # each agent's latest message
         self.m_first = torch.zeros(E, N, md)  # the episode's first one (frozen ablation)
         self.action = torch.zeros(E, N, 2)  # each UAV's latest action (held)
         self.has_first = torch.zeros(E, N, dtype=torch.bool)  # got a message: m_first is real
-        # the radio context (agents.context): the held message's round and its t_k, and the
-        # previous round's t_k
-        self.context = (self.agents is None or self.agents.context_dim > 0) if context is None \
-            else bool(context)
+        # for the radio context: the held message's round and its t_k, the previous round's t_k
         self.m_round = np.full((E, N), -1, dtype=np.int64)
         self.m_t = np.zeros((E, N))
         self.t_prev = np.zeros(E)
@@ -211,12 +216,10 @@ class BatchedRound:
         self.stale_dl = np.zeros(E, dtype=np.int64)
         self.flying_rounds = np.zeros(E, dtype=np.int64)
         self.interval_sum = np.zeros(E)
-        self.phases: list = []
 
     def _timed(self, payload_bits: int, header_bits: int) -> int:
-        if self.scn.radio.timed_bits == "payload+header":
-            return payload_bits + header_bits
-        return payload_bits
+        return payload_bits + (header_bits if self.scn.radio.timed_bits == "payload+header"
+                               else 0)
 
     def _zero_books(self, envs: np.ndarray) -> None:
         for a in (self.rounds, self.stale_ul, self.stale_dl, self.flying_rounds,
@@ -283,11 +286,21 @@ class BatchedRound:
         return self.finish(p, a, generator)
 
     @torch.no_grad()
-    def begin(self, x: torch.Tensor | None = None) -> Pending:
+    def begin(self, x: torch.Tensor | None = None,
+              only: torch.Tensor | None = None) -> Pending:
         """Steps 1-4 of a round, up to what the heads read: the observations at t_k, the
         uplinks of the embeddings ``x`` (E, N, embed_dim) (default: the policy's encoder on
         the observations), the helper's messages, the downlinks. :meth:`finish` with the
-        actions completes the round."""
+        actions completes the round. ``only`` (bool (E,)): in those environments alone (a
+        partial reset), the others count as done for the call and keep their clocks."""
+        if only is not None:
+            done, now = self.world.done, self.link.now.copy()
+            self.world.done = done | ~only
+            try:
+                return self.begin(x)
+            finally:
+                self.world.done = done
+                self.link.now = np.where(only.numpy(), self.link.now, now)
         w = self.world
         live = ~w.done
         flying = live[:, None] & ~w.arrived
