@@ -218,3 +218,24 @@ def test_done_environments_stay_inert_and_books_count_flying_rounds(smoke_polici
         assert torch.equal(rnd.world.position[done], before[done])
         assert (rnd.rounds[done.numpy()] == rounds[done.numpy()]).all()
     assert (rnd.stale_dl <= rnd.flying_rounds).all() and (rnd.stale_ul <= rnd.flying_rounds).all()
+
+
+def test_a_checkpoint_from_before_the_sources_rounds_loads(smoke_policies):
+    """Keys added to the round's state later (the sources' uplink rounds) default to unknown
+    when an older checkpoint lacks them; the rest loads as saved."""
+    scn = S.from_dict(apply_overrides(S.parse_yaml((ROOT / "scenarios" / "smoke.yaml")
+                                                   .read_text()), {"sweep": {}}))
+    from cosim.policy import Policy
+
+    pol = Policy.load(smoke_policies / "isha1.pt")
+    rnd = BatchedRound(scn, pol, 2, track_sources=True)
+    rnd.reset(torch.Generator().manual_seed(0))
+    for _ in range(3):
+        rnd.step()
+    state = rnd.state_dict()
+    for key in BatchedRound._LATER:
+        del state[key]
+    other = BatchedRound(scn, pol, 2, track_sources=True)
+    other.load_state_dict(state)
+    assert torch.equal(other.msg_src_obs, rnd.msg_src_obs)
+    assert bool((other.msg_src_round == -1).all()) and bool((other.src_round == -1).all())

@@ -348,8 +348,7 @@ class BatchedRound:
                         dl, switch)
 
     def _radio_phases(self, pos, f, flying, obs, x, t_k):
-        """Steps 2-4: the uplink phase, the helper, the downlink phase; returns (UL phase,
-        DL phase, what the heads read)."""
+        """Steps 2-4: the UL phase, the helper, the DL phase; (UL, DL, what the heads read)."""
         link = self.link
         ul = link.phase("ul", pos, f, self.ul_bits, self.ul_power_dbm, self.cap_s["ul"], t_k,
                         t_k)
@@ -436,8 +435,9 @@ class BatchedRound:
 
     # ------------------------------------------------------------------ checkpoints
     _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
-    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly", "msg_round",
-                "src_round", "msg_src_round")
+    _LATER = ("src_round", "msg_src_round")
+    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly",
+                "msg_round") + _LATER
     _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
               "ul_power_dbm", "dl_power_dbm", "m_round", "m_t", "t_prev")
 
@@ -457,8 +457,9 @@ class BatchedRound:
 
     def load_state_dict(self, state: dict) -> None:
         names = self._TENSORS + (self._SOURCES if self.track_sources else ())
-        for n in names:
-            setattr(self, n, state[n].clone())
+        for n in names:  # the sources' rounds came later: unknown (-1) in older checkpoints
+            setattr(self, n, state[n].clone() if n in state or n not in self._LATER
+                    else torch.full_like(getattr(self, n), -1))
         for n in self._BOOKS:
             getattr(self, n)[...] = state[n].numpy()
         link, s = self.link, state["link"]
