@@ -54,14 +54,14 @@ def test_report_writes_every_figure(tmp_path, smoke_policies):
     md = write_report(tmp_path / "sw", training_logs=logs, rollouts=rollouts, scenario=paper,
                       table1=table1())
     text = md.read_text()
-    for name in ("fig6_vs_dl_power_dbm", "fig4_training", "fig5_trajectories", "fig3_attention",
-                 "latency_cdf", "staleness"):
+    for name in ("fig6_vs_dl_power_dbm", "energy", "fig4_training", "fig5_trajectories",
+                 "fig3_attention", "latency_cdf", "staleness"):
         png = tmp_path / "sw" / "report" / f"{name}.png"
         assert png.exists() and png.stat().st_size > 10_000, name
         assert f"report/{name}.png" in text
     assert "| isha3 | 166075 | 63504 | 8064 | 8064 |" in text
     html = (tmp_path / "sw" / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 6
+    assert html.count("data:image/png;base64,") == 7
     snap = rollouts["isha3"]["snapshot"]
     assert snap["scores"].shape == (3, 4) and abs(snap["scores"].sum(axis=1) - 1).max() < 1e-5
     assert rollouts["vanilla"]["snapshot"] is None

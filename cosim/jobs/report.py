@@ -20,16 +20,14 @@ writes report.md, a self-contained report.html and PNG figures into DIR/report/
 
 from __future__ import annotations
 
-import base64
 import json
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from cosim.atomic import write_text_atomic
+from cosim.atomic import write_csv_atomic, write_text_atomic
 from cosim.errors import UserError
 from cosim.jobs.fig_energy import fig_energy
 from cosim.jobs.figures import (  # noqa: F401  (re-exported: the report's public names)
@@ -55,6 +53,8 @@ from cosim.jobs.figures import (  # noqa: F401  (re-exported: the report's publi
     seed_bands,
 )
 from cosim.jobs.manifest import COMPLETE, is_complete
+from cosim.jobs.report_html import to_html
+from cosim.jobs.report_tables import headline_md, md_table
 from cosim.jobs.value import (  # noqa: F401
     VALUE_EPISODES,
     cosim_ablation_table,
@@ -185,39 +185,6 @@ def trajectory_rollout(scn, policy, seed: int = 0) -> dict:
 clustered_rollout = trajectory_rollout  # the name of the paper-only version
 
 
-# ---------------------------------------------------------------------------- tables
-def headline_table(ep: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    ep = ep.copy()
-    ep["energy_total_j"] = ep["energy_ul_j"] + ep["energy_dl_j"]
-    cols = {
-        "travel_time_mean_s": "travel time mean (s)",
-        "travel_time_max_s": "travel time max (s)",
-        "arrived_fraction": "arrived",
-        "collision_risk": "collision risk",
-        "collision_events": "collision events",
-        "mean_interval_s": "control interval (s)",
-        "stale_ul_fraction": "stale UL",
-        "stale_dl_fraction": "stale DL",
-        "energy_total_j": "energy (J)",
-    }
-    present = [c for c in cols if c in ep.columns]
-    table = ep.groupby(by)[present].mean().rename(columns=cols)
-    table.insert(0, "episodes", ep.groupby(by).size())
-    return table.reset_index()
-
-
-def _md_table(df: pd.DataFrame) -> str:
-    def fmt(v):
-        if isinstance(v, float):
-            return f"{v:.4g}"
-        return str(v)
-
-    header = "| " + " | ".join(map(str, df.columns)) + " |"
-    sep = "|" + "---|" * len(df.columns)
-    rows = ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
-    return "\n".join([header, sep, *rows])
-
-
 # ---------------------------------------------------------------------------- the report
 def _table1_rows(table1: dict) -> pd.DataFrame:
     from cosim.jobs.table import QUANTITIES, _fmt_sci
@@ -247,10 +214,10 @@ def _value_md(value: dict | None, notes: list[str], cosim: pd.DataFrame | None) 
                "UAV's message of the same round (shuffled); `none` has no helper and no radio. "
                "Intervals: 95 % bootstrap over episodes; Δ: paired over the same starts. "
                "A Δ whose interval contains 0 is no detectable difference.", "",
-               _md_table(value_table(value)), ""]
+               md_table(value_table(value)), ""]
         if value["vs_none"]:
             md += ["Each method's perfect messages against the `none` method (paired, same "
-                   "starts):", "", _md_table(vs_none_table(value)), ""]
+                   "starts):", "", md_table(vs_none_table(value)), ""]
     md += [f"- {n}" for n in notes]
     if notes:
         md.append("")
@@ -258,7 +225,7 @@ def _value_md(value: dict | None, notes: list[str], cosim: pd.DataFrame | None) 
         md += ["### Co-simulated ablations (`message.ablation` swept in this run)", "",
                "Means over the run's episodes with 95 % bootstrap intervals over episodes; "
                "Δ: per-episode collision risk minus that of the perfect-message cell with the "
-               "same method, swept values, seed and episode.", "", _md_table(cosim), ""]
+               "same method, swept values, seed and episode.", "", md_table(cosim), ""]
     return md
 
 
@@ -306,26 +273,28 @@ def write_report(
     table1: dict | None = None,
     value: dict | None = None,
     value_notes: list[str] | None = None,
+    headline_notes: list[str] | None = None,
 ) -> Path:
-    """Write DIR/report.md, DIR/report.html and DIR/report/*.png; return the .md path.
+    """Write DIR/report.md, DIR/report.html, DIR/report.csv (the headline's long table at full
+    precision) and DIR/report/*.png; return the .md path.
 
     `value`: :func:`value_of_communication`'s result; `value_notes`: lines said in its
-    section (e.g. the methods left out and why)."""
+    section (e.g. the methods left out and why); `headline_notes`: lines said under the
+    headline (e.g. that the run flew no `none`)."""
     data = load_run(root)
     figures = _draw_figures(data, training_logs, rollouts, scenario, value)
     ep = data.episodes
     cosim_abl = len(data.ablations) > 1
-    by = ["method"] + (["ablation"] if cosim_abl else []) + list(data.swept)
-    head = headline_table(ep, by)
+    headline, long = headline_md(ep, data.swept, notes=headline_notes)
     md = [f"# uav-cosim report: {data.root.name}", "",
           f"{len(ep)} episodes in {ep['cell'].nunique()} cell(s); methods: "
           f"{', '.join(_methods(ep))}"
           + (f"; message ablations: {', '.join(data.ablations)}" if cosim_abl else "") + ".",
-          "", _engine_line(ep), "", "## Headline", "", _md_table(head), ""]
+          "", _engine_line(ep), "", *headline]
     if table1:
         md += ["## Table 1 (model size, bits per round)", "",
                "`none` has no helper and no radio: nothing is sent either way; the paper has no "
-               "such row.", "", _md_table(_table1_rows(table1)), ""]
+               "such row.", "", md_table(_table1_rows(table1)), ""]
     if value is not None or value_notes or cosim_abl:
         md += _value_md(value, list(value_notes or []),
                         cosim_ablation_table(ep, data.swept) if cosim_abl else None)
@@ -335,7 +304,9 @@ def write_report(
     text = "\n".join(md)
     md_path = data.root / "report.md"
     write_text_atomic(md_path, text)
-    write_text_atomic(data.root / "report.html", _html(text, data.root))
+    write_csv_atomic(long, data.root / "report.csv")
+    write_text_atomic(data.root / "report.html", to_html(text, data.root,
+                                                         f"uav-cosim report: {data.root.name}"))
     return md_path
 
 
@@ -349,41 +320,6 @@ def _engine_line(ep: pd.DataFrame) -> str:
     return ("Every number of the headline, the figures and the tables below but the value of "
             "communication comes from the emulated radio, flown by " + " and ".join(said)
             + "." if said else "")
-
-
-def _html(markdown: str, root: Path) -> str:
-    """A self-contained HTML rendering (images inlined as base64)."""
-    out, in_table = [], False
-    for line in markdown.splitlines():
-        img = re.fullmatch(r"!\[(.*)\]\((.*)\)", line)
-        if line.startswith("|"):
-            cells = [c.strip() for c in line.strip("|").split("|")]
-            if set(line) <= {"|", "-"}:
-                continue
-            tag = "th" if not in_table else "td"
-            if not in_table:
-                out.append("<table>")
-                in_table = True
-            out.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
-            continue
-        if in_table:
-            out.append("</table>")
-            in_table = False
-        if img:
-            data = base64.b64encode((root / img.group(2)).read_bytes()).decode()
-            out.append(f'<img alt="{img.group(1)}" src="data:image/png;base64,{data}">')
-        elif line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            out.append(f"<h{level}>{line.lstrip('#').strip()}</h{level}>")
-        elif line.strip():
-            out.append(f"<p>{line}</p>")
-    if in_table:
-        out.append("</table>")
-    style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto}"
-             "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-             "img{max-width:100%}")
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>uav-cosim report</title>"
-            f"<style>{style}</style></head><body>{''.join(out)}</body></html>\n")
 
 
 def load_training_logs(folder: str | Path) -> dict[str, pd.DataFrame]:
@@ -464,4 +400,20 @@ def build_report(root: str | Path, training: str | Path | None = None,
     n = scenario.world.num_uavs if scenario is not None else 4
     return write_report(root, training_logs={m: logs[m] for m in logs if m in methods} or logs,
                         rollouts=runs, scenario=scenario, table1=table1(methods, n),
-                        value=value, value_notes=notes)
+                        value=value, value_notes=notes,
+                        headline_notes=_none_note(methods, scn_name, policy_dir))
+
+
+def _none_note(methods: list[str], scenario: str | None, policy_dir) -> list[str]:
+    """Why the headline has no `none` row, when it has none."""
+    from cosim import policy as policy_mod
+
+    if "none" in methods:
+        return []
+    if (policy_dir and (Path(policy_dir) / "none.pt").exists()) or (
+            scenario and "none" in policy_mod.shipped_methods(scenario)):
+        return ["No `none` row: a policy of the no-communication baseline exists for this "
+                "scenario, but the run did not fly it (add `none` to the sweep's `method` "
+                "list)."]
+    return [f"No `none` row: there is no policy of the no-communication baseline for "
+            f"scenario {scenario!r}."]

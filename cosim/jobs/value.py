@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from cosim.jobs.figures import _ablations, _methods, _ordered, bootstrap_mean
+from cosim.jobs.report_tables import fmt_number, round_ci
 
 VALUE_EPISODES = 100  # held-out starts per (method, ablation)
 
@@ -51,11 +52,13 @@ def value_of_communication(scn, policies: dict, episodes: int = VALUE_EPISODES,
 
 
 # ---------------------------------------------------------------------------- value tables
-def _ci(value: float, ci, digits: int = 4) -> str:
+def _ci(value: float, ci, scale: float = 1.0) -> str:
+    """``value [lo, hi]`` (times ``scale``: 100 for a fraction in per cent) rounded to what the
+    interval supports (:func:`cosim.jobs.report_tables.round_ci`)."""
     if value is None or not np.isfinite(value):
         return "—"
     lo, hi = ci
-    return f"{value:.{digits}g} [{lo:.{digits}g}, {hi:.{digits}g}]"
+    return round_ci(scale * value, scale * lo, scale * hi)
 
 
 def value_table(value: dict) -> pd.DataFrame:
@@ -68,11 +71,12 @@ def value_table(value: dict) -> pd.DataFrame:
             rows.append({
                 "method": method, "messages": abl,
                 "collision risk": _ci(s["collision_risk"], s["collision_risk_ci95"]),
-                "arrived": _ci(s["arrived_fraction"], s["arrived_fraction_ci95"]),
+                "arrived (%)": _ci(s["arrived_fraction"], s["arrived_fraction_ci95"], 100),
                 "travel time (s)": _ci(s["travel_time_mean_s"], s["travel_time_mean_ci95"]),
                 "Δ risk vs perfect": _ci(d["collision_risk"], d["collision_risk_ci95"])
                 if d else "—",
-                "Δ arrived vs perfect": _ci(d["arrived_fraction"], d["arrived_fraction_ci95"])
+                "Δ arrived (pp) vs perfect": _ci(d["arrived_fraction"],
+                                                 d["arrived_fraction_ci95"], 100)
                 if d else "—",
                 "Δ travel (s) vs perfect": _ci(d["travel_time_mean"], d["travel_time_mean_ci95"])
                 if d else "—",
@@ -82,8 +86,9 @@ def value_table(value: dict) -> pd.DataFrame:
 
 def vs_none_table(value: dict) -> pd.DataFrame:
     rows = [{"method": m, "Δ risk vs none": _ci(d["collision_risk"], d["collision_risk_ci95"]),
-             "risk ratio to none": f"{d['collision_risk_ratio']:.3g}",
-             "Δ arrived vs none": _ci(d["arrived_fraction"], d["arrived_fraction_ci95"]),
+             "risk ratio to none": fmt_number(d["collision_risk_ratio"], 2),
+             "Δ arrived (pp) vs none": _ci(d["arrived_fraction"], d["arrived_fraction_ci95"],
+                                           100),
              "Δ travel (s) vs none": _ci(d["travel_time_mean"], d["travel_time_mean_ci95"])}
             for m, d in value["vs_none"].items()]
     return pd.DataFrame(rows)
@@ -102,10 +107,10 @@ def cosim_ablation_table(ep: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
             e = g[g["ablation"] == abl]
             row = {"method": method, **dict(zip(swept, xs, strict=True)), "messages": abl,
                    "episodes": len(e)}
-            for col, name in (("collision_risk", "collision risk"),
-                              ("arrived_fraction", "arrived"),
-                              ("travel_time_mean_s", "travel time (s)")):
-                row[name] = _ci(*bootstrap_mean(e[col]))
+            for col, name, scale in (("collision_risk", "collision risk", 1.0),
+                                     ("arrived_fraction", "arrived (%)", 100.0),
+                                     ("travel_time_mean_s", "travel time (s)", 1.0)):
+                row[name] = _ci(*bootstrap_mean(e[col]), scale)
             diff = (e.set_index(pair)["collision_risk"] - perfect).dropna()
             row["Δ risk vs perfect (paired)"] = (_ci(*bootstrap_mean(diff))
                                                  if abl != "perfect" and len(diff) else "—")
