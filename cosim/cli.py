@@ -390,7 +390,10 @@ def _run_sweep(args, scn: scn_mod.Scenario, source: str) -> int:
 # ---------------------------------------------------------------------------- report
 def cmd_report(args) -> int:
     from cosim.jobs.report import build_report
+    from cosim.jobs.report_compare import compare_command
 
+    if compare_command(args):  # DIR OTHER (or --compare OTHER): the comparison alone
+        return 0
     if args.value_episodes is not None and args.value_episodes < 0:
         raise UserError("--value-episodes", "must be >= 0", args.value_episodes)
     md = build_report(args.dir, training=args.training, rollouts=not args.no_rollouts,

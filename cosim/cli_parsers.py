@@ -167,8 +167,17 @@ def add_train_parsers(sub, train, evaluate) -> None:
 
 def add_report_parser(sub, handler) -> None:
     """`cosim report`, handled by `handler`."""
-    p = sub.add_parser("report", help="tables and the paper's figures from a run or sweep folder")
+    p = sub.add_parser("report", help="tables and the paper's figures from a run or sweep "
+                                      "folder; two folders: side by side (cosim report A B)")
     p.add_argument("dir", metavar="DIR", help="a `cosim run` output folder (single run or sweep)")
+    p.add_argument("other", metavar="OTHER", nargs="?", default=None,
+                   help="a second run or sweep folder: compare it with DIR cell by cell, the "
+                        "differences OTHER - DIR paired over the same starts where both flew "
+                        "them (writes compare.md, compare.html, compare.csv)")
+    p.add_argument("--compare", metavar="OTHER", default=None, help="the same as OTHER")
+    p.add_argument("--out", metavar="OUT", default=None,
+                   help="with OTHER: the folder of the comparison (default DIR/compare_<name "
+                        "of OTHER>)")
     p.add_argument("--training", metavar="DIR", default=None,
                    help="training folder(s) for Fig. 4 (default: the shipped policies' logs)")
     p.add_argument("--no-rollouts", action="store_true",
