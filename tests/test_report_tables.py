@@ -211,3 +211,26 @@ def test_bootstrap_interval_of_a_cell_is_over_its_episodes():
     row = cell_summary(ep, ["method", "dl_power_dbm"]).iloc[0]
     assert row["collision_risk"] == pytest.approx(np.mean([0.0, 0.02, 0.04, 0.06]))
     assert 0.0 <= row["collision_risk_lo"] < row["collision_risk"] < row["collision_risk_hi"]
+
+
+def test_value_tables_round_to_their_intervals_and_bold_detectable_differences():
+    from cosim.jobs.value import value_table, vs_none_table
+
+    def summary(risk):
+        return {"collision_risk": risk, "collision_risk_ci95": [risk - 0.0012, risk + 0.0013],
+                "arrived_fraction": 0.9725, "arrived_fraction_ci95": [0.9631, 0.9819],
+                "travel_time_mean_s": 15.19, "travel_time_mean_ci95": [15.0, 15.39]}
+
+    d = {"collision_risk": 0.02986, "collision_risk_ci95": [0.02396, 0.03607],
+         "arrived_fraction": 0.0025, "arrived_fraction_ci95": [-0.0075, 0.0125],
+         "travel_time_mean": -2.518, "travel_time_mean_ci95": [-2.715, -2.33],
+         "collision_risk_ratio": 1.5789}
+    value = {"methods": {"isha1": {"perfect": summary(0.05157), "zero": summary(0.08142)}},
+             "paired": {"isha1": {"zero": d}}, "vs_none": {"isha1": d}}
+    zero = value_table(value).iloc[1]
+    assert zero["collision risk"] == "0.0814 [0.0802, 0.0827]"
+    assert zero["arrived (%)"] == "97.2 [96.3, 98.2]"  # a rate in per cent
+    assert zero["Δ risk vs perfect"] == "**0.030 [0.024, 0.036]**"  # excludes 0: bold
+    assert zero["Δ arrived (pp) vs perfect"] == "0.25 [-0.75, 1.2]"  # contains 0: plain
+    none = vs_none_table(value).iloc[0]
+    assert none["risk ratio to none"] == "1.6" and none["Δ travel (s) vs none"].startswith("**")

@@ -213,7 +213,8 @@ def _value_md(value: dict | None, notes: list[str], cosim: pd.DataFrame | None) 
                "(perfect), m = 0 (zero), the episode's first message held (frozen) and another "
                "UAV's message of the same round (shuffled); `none` has no helper and no radio. "
                "Intervals: 95 % bootstrap over episodes; Δ: paired over the same starts. "
-               "A Δ whose interval contains 0 is no detectable difference.", "",
+               "A Δ whose interval contains 0 is no detectable difference; one that excludes 0 is "
+               "in bold.", "",
                md_table(value_table(value)), ""]
         if value["vs_none"]:
             md += ["Each method's perfect messages against the `none` method (paired, same "

@@ -52,13 +52,15 @@ def value_of_communication(scn, policies: dict, episodes: int = VALUE_EPISODES,
 
 
 # ---------------------------------------------------------------------------- value tables
-def _ci(value: float, ci, scale: float = 1.0) -> str:
+def _ci(value: float, ci, scale: float = 1.0, delta: bool = False) -> str:
     """``value [lo, hi]`` (times ``scale``: 100 for a fraction in per cent) rounded to what the
-    interval supports (:func:`cosim.jobs.report_tables.round_ci`)."""
+    interval supports (:func:`cosim.jobs.report_tables.round_ci`); a difference (``delta``)
+    whose interval excludes 0 in bold."""
     if value is None or not np.isfinite(value):
         return "—"
     lo, hi = ci
-    return round_ci(scale * value, scale * lo, scale * hi)
+    text = round_ci(scale * value, scale * lo, scale * hi)
+    return f"**{text}**" if delta and (lo > 0 or hi < 0) else text
 
 
 def value_table(value: dict) -> pd.DataFrame:
@@ -73,23 +75,27 @@ def value_table(value: dict) -> pd.DataFrame:
                 "collision risk": _ci(s["collision_risk"], s["collision_risk_ci95"]),
                 "arrived (%)": _ci(s["arrived_fraction"], s["arrived_fraction_ci95"], 100),
                 "travel time (s)": _ci(s["travel_time_mean_s"], s["travel_time_mean_ci95"]),
-                "Δ risk vs perfect": _ci(d["collision_risk"], d["collision_risk_ci95"])
+                "Δ risk vs perfect": _ci(d["collision_risk"], d["collision_risk_ci95"],
+                                         delta=True)
                 if d else "—",
                 "Δ arrived (pp) vs perfect": _ci(d["arrived_fraction"],
-                                                 d["arrived_fraction_ci95"], 100)
+                                                 d["arrived_fraction_ci95"], 100, True)
                 if d else "—",
-                "Δ travel (s) vs perfect": _ci(d["travel_time_mean"], d["travel_time_mean_ci95"])
+                "Δ travel (s) vs perfect": _ci(d["travel_time_mean"], d["travel_time_mean_ci95"],
+                                               delta=True)
                 if d else "—",
             })
     return pd.DataFrame(rows)
 
 
 def vs_none_table(value: dict) -> pd.DataFrame:
-    rows = [{"method": m, "Δ risk vs none": _ci(d["collision_risk"], d["collision_risk_ci95"]),
+    rows = [{"method": m, "Δ risk vs none": _ci(d["collision_risk"], d["collision_risk_ci95"],
+                                                delta=True),
              "risk ratio to none": fmt_number(d["collision_risk_ratio"], 2),
              "Δ arrived (pp) vs none": _ci(d["arrived_fraction"], d["arrived_fraction_ci95"],
-                                           100),
-             "Δ travel (s) vs none": _ci(d["travel_time_mean"], d["travel_time_mean_ci95"])}
+                                           100, True),
+             "Δ travel (s) vs none": _ci(d["travel_time_mean"], d["travel_time_mean_ci95"],
+                                         delta=True)}
             for m, d in value["vs_none"].items()]
     return pd.DataFrame(rows)
 
@@ -112,7 +118,7 @@ def cosim_ablation_table(ep: pd.DataFrame, swept: list[str]) -> pd.DataFrame:
                                      ("travel_time_mean_s", "travel time (s)", 1.0)):
                 row[name] = _ci(*bootstrap_mean(e[col]), scale)
             diff = (e.set_index(pair)["collision_risk"] - perfect).dropna()
-            row["Δ risk vs perfect (paired)"] = (_ci(*bootstrap_mean(diff))
+            row["Δ risk vs perfect (paired)"] = (_ci(*bootstrap_mean(diff), delta=True)
                                                  if abl != "perfect" and len(diff) else "—")
             rows.append(row)
     table = pd.DataFrame(rows)
