@@ -234,3 +234,16 @@ def test_value_tables_round_to_their_intervals_and_bold_detectable_differences()
     assert zero["Δ arrived (pp) vs perfect"] == "0.25 [-0.75, 1.2]"  # contains 0: plain
     none = vs_none_table(value).iloc[0]
     assert none["risk ratio to none"] == "1.6" and none["Δ travel (s) vs none"].startswith("**")
+
+
+def test_a_second_swept_key_goes_to_the_rows_not_the_columns():
+    ep = _episodes()
+    ep = pd.concat([ep.assign(bandwidth_hz=10e6), ep.assign(bandwidth_hz=5e6)])
+    md, long = headline_md(ep, ["dl_power_dbm", "bandwidth_hz"])
+    text = "\n".join(md)
+    assert "| method / bandwidth | 24 dBm | 32 dBm | 40 dBm |" in text
+    risk = text[text.index("### Collision risk"):text.index("### Collision events")]
+    labels = [ln.split(" | ")[0] for ln in risk.splitlines() if ln.startswith("| ")][1:]
+    assert labels == ["| isha1, 5 MHz", "| isha1, 10 MHz", "| vanilla, 5 MHz",
+                      "| vanilla, 10 MHz", "| none, 5 MHz", "| none, 10 MHz"]
+    assert len(long) == 18

@@ -34,6 +34,8 @@ from cosim.jobs.report_tables import (
     md_table,
     present,
     round_ci,
+    row_heading,
+    row_label,
     value_label,
 )
 
@@ -193,7 +195,8 @@ def _grid(cells: pd.DataFrame, pooled: pd.DataFrame | None, metric, rows: list[s
                                                                           strict=True)])
             pool = pooled[sel].iloc[0] if sel.any() else None
         for prefix, run in (("a", "A"), ("b", "B"), ("d", "B − A")):
-            line = {" / ".join(rows): ", ".join(map(str, label)), "run": run}
+            line = {row_heading(rows): row_label(dict(zip(rows, label, strict=True)), rows),
+                    "run": run}
             for combo, head in zip(combos, heads, strict=True):
                 line[head] = _fmt(by[combo], prefix, metric) if combo in by else DASH
             if pool is not None:
@@ -246,8 +249,8 @@ def compare_runs(a: str | Path, b: str | Path, out: str | Path | None = None,
     man_a, man_b = _manifest(ra.root), _manifest(rb.root)
     paired, why = same_starts(man_a, man_b, keys)
     rows = ["method", "ablation"] if "ablation" in keys else ["method"]
-    cols = [k for k in keys if k not in rows and common[k].nunique() > 1]
-    rows += [k for k in keys if k not in rows and k not in cols]  # matched, one value
+    cols = [k for k in keys if k not in rows and common[k].nunique() > 1][:1]
+    rows += [k for k in keys if k not in rows and k not in cols]  # further keys: rows
     cells = paired_cells(ea, eb, rows + cols, paired)
     if paired and not cells["pairs"].gt(0).all():
         paired, why = False, "some matched cells share no episode seed"

@@ -27,7 +27,8 @@ import pandas as pd
 from cosim.jobs.figures import _ablations, _methods, bootstrap_mean
 
 __all__ = ["METRICS", "Metric", "round_ci", "fmt_number", "episode_metrics", "cell_summary",
-           "pivot", "headline_md", "md_table", "value_label", "row_keys", "column_keys"]
+           "pivot", "headline_md", "md_table", "value_label", "row_keys", "column_keys",
+           "row_label", "row_heading"]
 
 DASH = "\u2014"
 
@@ -166,15 +167,17 @@ def value_label(key: str, value) -> str:
     return f"{key} = {value}"
 
 
-def row_keys(ep: pd.DataFrame) -> list[str]:
-    """A grid's row keys: the method, and the message ablation when the run swept it."""
-    return ["method", "ablation"] if "ablation" in ep and ep["ablation"].nunique() > 1 \
-        else ["method"]
+def row_keys(ep: pd.DataFrame, swept: list[str] = ()) -> list[str]:
+    """A grid's row keys: the method, the message ablation when the run swept it, and every
+    swept key after the first (the first is the columns: a grid stays as wide as one key)."""
+    abl = ["ablation"] if "ablation" in ep and ep["ablation"].nunique() > 1 else []
+    return ["method", *abl, *list(swept)[1:]]
 
 
 def column_keys(ep: pd.DataFrame, swept: list[str]) -> list[str]:
-    """A grid's column keys: the swept keys, else the DL power (one column) where recorded."""
-    return list(swept) or (["dl_power_dbm"] if "dl_power_dbm" in ep.columns else [])
+    """A grid's column key: the first swept key, else the DL power (one column) where
+    recorded."""
+    return list(swept)[:1] or (["dl_power_dbm"] if "dl_power_dbm" in ep.columns else [])
 
 
 def _ordered_groups(long: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
@@ -205,8 +208,19 @@ def cell_summary(ep: pd.DataFrame, keys: list[str], headline: bool = False) -> p
     return _ordered_groups(pd.DataFrame(rows), keys)
 
 
-def _row_label(row, rows: list[str]) -> str:
-    return ", ".join(str(row[k]) for k in rows)
+_KEY_NAMES = {"dl_power_dbm": "DL power", "ul_power_dbm": "UL power",
+              "bandwidth_hz": "bandwidth", "num_uavs": "N"}
+
+
+def row_heading(rows: list[str]) -> str:
+    """The heading of a grid's row labels: "method", "method / ablation / bandwidth"."""
+    return " / ".join(_KEY_NAMES.get(k, k) for k in rows)
+
+
+def row_label(row, rows: list[str]) -> str:
+    """"isha1", "isha1, zero", "isha1, 5 MHz": a grid's row, its swept values labelled."""
+    return ", ".join(str(row[k]) if k in ("method", "ablation") else value_label(k, row[k])
+                     for k in rows)
 
 
 def pivot(long: pd.DataFrame, metric: Metric, rows: list[str], cols: list[str]) -> pd.DataFrame:
@@ -218,7 +232,7 @@ def pivot(long: pd.DataFrame, metric: Metric, rows: list[str], cols: list[str]) 
     out = []
     for _, g in long.groupby(rows, sort=False):
         first = g.iloc[0]
-        line = {" / ".join(rows): _row_label(first, rows)}
+        line = {row_heading(rows): row_label(first, rows)}
         cells = {tuple(r[cols]) if cols else (): r for _, r in g.iterrows()}
         for combo, head in zip(combos, headings, strict=True):
             r = cells.get(combo)
@@ -266,7 +280,7 @@ def headline_md(ep: pd.DataFrame, swept: list[str], csv_name: str = "report.csv"
 
     One grid per headline metric of :data:`METRICS`: rows the methods (with the message
     ablation when swept), columns the swept values."""
-    rows, cols = row_keys(ep), column_keys(ep, swept)
+    rows, cols = row_keys(ep, swept), column_keys(ep, swept)
     long = cell_summary(ep, rows + cols)
     grids = cell_summary(ep, rows + cols, headline=True)
     md = ["## Headline", "",
