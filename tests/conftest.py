@@ -20,6 +20,22 @@ SMOKE = ROOT / "scenarios" / "smoke.yaml"
 SMOKE_METHODS = ("isha1", "mha3", "none")
 
 
+def run_interrupted(trainer, episodes: int, after_steps: int) -> None:
+    """Run ``trainer`` for ``episodes`` and stop it, as Ctrl-C would, after ``after_steps``
+    env steps (it checkpoints, then raises KeyboardInterrupt): the first half of a resume
+    test."""
+    count = {"n": 0}
+
+    def stop(t):
+        count["n"] += 1
+        if count["n"] == after_steps:
+            t.request_stop()
+
+    trainer.on_step = stop
+    with pytest.raises(KeyboardInterrupt):
+        trainer.run(episodes, progress=False)
+
+
 @pytest.fixture(scope="session")
 def smoke_policies(tmp_path_factory) -> Path:
     """A folder of untrained (seeded) ``<method>.pt`` policies for the smoke scenario's 3 UAVs:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
+from conftest import run_interrupted
 
 from agents.nstep import NStepWindow
 from cosim import scenario as scn_mod
@@ -114,16 +115,7 @@ def test_training_with_n_step_targets_resumes_exactly(tmp_path):
     part = tmp_path / "part"
     part.mkdir()
     tr = Trainer(scn, "isha1", part, seed=0, threads=1)
-    count = {"n": 0}
-
-    def stop(t):
-        count["n"] += 1
-        if count["n"] == 110:  # after updates began, mid-episode
-            t.request_stop()
-
-    tr.on_step = stop
-    with pytest.raises(KeyboardInterrupt):
-        tr.run(12, progress=False)
+    run_interrupted(tr, 12, after_steps=110)  # after updates began, mid-episode
     train(scn, "isha1", part, episodes=12, seed=0, resume=True, threads=1, progress=False)
     rows = [pd.read_csv(p / LOG).drop(columns=["wall_s"]) for p in (part, full)]
     pd.testing.assert_frame_equal(*rows)

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import ROOT
+from conftest import ROOT, run_interrupted
 from test_batched_round import _assert_same_files, _scenario
 
 from agents.context import AGE_CAP_ROUNDS, CONTEXT_DIM, message_context
@@ -136,16 +136,7 @@ def test_a_training_that_reads_the_context_stores_it_and_resumes_exactly(tmp_pat
         assert (ctx[..., :2] == 0).all()  # the perfect channel: always this round's
     (tmp_path / "cut").mkdir()
     tr = Trainer(scn, "isha1", tmp_path / "cut", seed=0, threads=1)
-    n = {"steps": 0}
-
-    def stop(t):
-        n["steps"] += 1
-        if n["steps"] == 60:
-            t.request_stop()
-
-    tr.on_step = stop
-    with pytest.raises(KeyboardInterrupt):
-        tr.run(8, progress=False)
+    run_interrupted(tr, 8, after_steps=60)
     train(scn, "isha1", tmp_path / "cut", episodes=8, seed=0, resume=True, threads=1,
           progress=False)
     a, b = (pd.read_csv(tmp_path / d / LOG).drop(columns=["wall_s"]) for d in ("cut", "whole"))

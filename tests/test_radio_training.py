@@ -10,6 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
+from conftest import run_interrupted
 
 from agents.nstep import NStepWindow
 from agents.replay import Held
@@ -107,16 +108,7 @@ def test_an_emulated_training_trains_and_validates_over_its_power_range(radio_ru
 def test_an_emulated_training_resumes_exactly(radio_run, tmp_path):
     out, _ = radio_run
     tr = Trainer(_scn(), "isha1", tmp_path, seed=0, threads=1)
-    steps = {"n": 0}
-
-    def stop(t):
-        steps["n"] += 1
-        if steps["n"] == 90:
-            t.request_stop()
-
-    tr.on_step = stop
-    with pytest.raises(KeyboardInterrupt):
-        tr.run(12, progress=False)
+    run_interrupted(tr, 12, after_steps=90)
     assert 0 < tr.episode < 12
     train(_scn(), "isha1", tmp_path, episodes=12, seed=0, resume=True, threads=1,
           progress=False)

@@ -12,6 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
+from conftest import run_interrupted
 
 from cosim import scenario as scn_mod
 from cosim.jobs.evaluate import JSON_KEYS, evaluate_policy
@@ -102,16 +103,8 @@ def test_resume_after_interruption_is_exact(smoke_run, tmp_path):
     out, _ = smoke_run
     scn = _scn()
     tr = Trainer(scn, "isha1", tmp_path, seed=0, threads=1)
-    steps = {"n": 0}
-
-    def stop_mid_episode(t):
-        steps["n"] += 1
-        if steps["n"] == 130:  # in the third round of episodes, after updates began
-            t.request_stop()
-
-    tr.on_step = stop_mid_episode
-    with pytest.raises(KeyboardInterrupt):
-        tr.run(16, progress=False)
+    # in the third round of episodes, after updates began
+    run_interrupted(tr, 16, after_steps=130)
     interrupted_at = tr.episode
     assert 0 < interrupted_at < 16
     summary = train(scn, "isha1", tmp_path, episodes=16, seed=0, resume=True, threads=1,
