@@ -43,9 +43,9 @@ def perfect_context(has_message: bool, time_s, interval_s: float, n_uavs: int):
     """The context under the perfect channel, ``(E, N, CONTEXT_DIM)`` as a torch tensor: the
     message is this round's (ages 0; a policy without a message holds none), the interval
     ``interval_s`` after an episode's first round (``time_s`` (E,) the environments' clocks)."""
-    import torch
+    import torch  # here only: the agent node reads this module with numpy alone
 
     t = np.asarray(time_s.cpu() if isinstance(time_s, torch.Tensor) else time_s, np.float64)
     last = np.where(t > 0.0, float(interval_s), 0.0)[:, None]
     return torch.from_numpy(message_context(np.full((t.shape[0], n_uavs), has_message), 0, 0.0,
-                                            np.broadcast_to(last, (t.shape[0], n_uavs))))
+                                            last))

@@ -196,7 +196,8 @@ class BatchedRound:
         self.m_first = torch.zeros(E, N, md)  # the episode's first one (frozen ablation)
         self.action = torch.zeros(E, N, 2)  # each UAV's latest action (held)
         self.has_first = torch.zeros(E, N, dtype=torch.bool)  # got a message: m_first is real
-        # for the radio context: the held message's round and its t_k, the previous round's t_k
+        # the held message's round (-1: none; the context, training's message sources) and its
+        # t_k, the previous round's t_k (the context)
         self.m_round = np.full((E, N), -1, dtype=np.int64)
         self.m_t = np.zeros((E, N))
         self.t_prev = np.zeros(E)
@@ -206,7 +207,6 @@ class BatchedRound:
             self.msg_src_obs = torch.zeros(E, N, N, obs_dim)  # per receiver: src_obs then
             self.msg_src_have = torch.zeros(E, N, N, dtype=torch.bool)
             self.msg_src_fly = torch.zeros(E, N, N, dtype=torch.bool)  # flying mask then
-            self.msg_round = torch.full((E, N), -1, dtype=torch.int64)  # computed in round
             self.src_round = torch.full((E, N), -1, dtype=torch.int64)  # round of x_held
             self.msg_src_round = torch.full((E, N, N), -1, dtype=torch.int64)
         # per environment, since its episode began: rounds, the (flying UAV, round) pairs the
@@ -252,7 +252,6 @@ class BatchedRound:
             for t in (self.src_obs, self.src_have, self.msg_src_obs, self.msg_src_have,
                       self.msg_src_fly):
                 t[m] = False if t.dtype == torch.bool else 0.0
-            self.msg_round[m] = -1
             self.src_round[m] = -1
             self.msg_src_round[m] = -1
         if self.record and env_mask is None:
@@ -380,8 +379,6 @@ class BatchedRound:
             self.msg_src_fly = torch.where(got[..., None], flying[:, None], self.msg_src_fly)
             self.msg_src_round = torch.where(got[..., None], self.src_round[:, None],
                                              self.msg_src_round)
-            self.msg_round = torch.where(got, torch.from_numpy(self.rounds.copy())[:, None],
-                                         self.msg_round)
         link.settle("ul", ul, t_ul)
         link.settle("dl", dl, dl.t_end_s)
         return ul, dl, self._head()
@@ -436,8 +433,7 @@ class BatchedRound:
     # ------------------------------------------------------------------ checkpoints
     _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
     _LATER = ("src_round", "msg_src_round")
-    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly",
-                "msg_round") + _LATER
+    _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly") + _LATER
     _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
               "ul_power_dbm", "dl_power_dbm", "m_round", "m_t", "t_prev")
 
