@@ -85,7 +85,7 @@ class RadioSteps:
         out = self.round.step(act=act, generator=env_gen)
         r = self.round
         held = (r.msg_src_obs.clone(), r.msg_src_have.clone(), r.msg_src_fly.clone(),
-                r.has_first.clone(), torch.from_numpy(r.m_round.copy()))  # holds any; its round
+                r.has_first, torch.from_numpy(r.m_round.copy()))  # holds any; its round
         return out, torch.from_numpy(out.interval_s / self.t_ref), held
 
     # ------------------------------------------------------------------ checkpoints

@@ -195,7 +195,6 @@ class BatchedRound:
         self.m_held = torch.zeros(E, N, md)  # each agent's latest message
         self.m_first = torch.zeros(E, N, md)  # the episode's first one (frozen ablation)
         self.action = torch.zeros(E, N, 2)  # each UAV's latest action (held)
-        self.has_first = torch.zeros(E, N, dtype=torch.bool)  # got a message: m_first is real
         # the held message's round (-1: none; the context, training's message sources) and its
         # t_k, the previous round's t_k (the context)
         self.m_round = np.full((E, N), -1, dtype=np.int64)
@@ -244,7 +243,6 @@ class BatchedRound:
         self._zero_books(envs)
         for t in (self.x_held, self.m_held, self.m_first, self.action):
             t[m] = 0.0
-        self.has_first[m] = False
         self.m_round[envs] = -1
         self.m_t[envs] = 0.0
         self.t_prev[envs] = 0.0
@@ -261,6 +259,11 @@ class BatchedRound:
     @property
     def done(self) -> torch.Tensor:
         return self.world.done
+
+    @property
+    def has_first(self) -> torch.Tensor:
+        """(E, N) bool: the UAV got a message this episode (its m_first is real)."""
+        return torch.from_numpy(self.m_round >= 0)
 
     # ------------------------------------------------------------------ the round
     @torch.no_grad()
@@ -366,11 +369,10 @@ class BatchedRound:
         dl = link.phase("dl", pos, f, self.dl_bits, self.dl_power_dbm, self.cap_s["dl"], t_dl0,
                         t_ul)
         got = torch.from_numpy(dl.delivered)
+        self.m_first = torch.where((got & ~self.has_first)[..., None], m, self.m_first)
         self.m_round = np.where(dl.delivered, self.rounds[:, None], self.m_round)
         self.m_t = np.where(dl.delivered, t_k[:, None], self.m_t)
         self.m_held = torch.where(got[..., None], m, self.m_held)
-        self.m_first = torch.where((got & ~self.has_first)[..., None], m, self.m_first)
-        self.has_first |= got
         if self.track_sources:
             g4 = got[:, :, None, None]
             self.msg_src_obs = torch.where(g4, self.src_obs[:, None], self.msg_src_obs)
@@ -431,7 +433,7 @@ class BatchedRound:
             self.phases.append((self.rounds - 1, live, ul, dl, t_k, switch, interval))
 
     # ------------------------------------------------------------------ checkpoints
-    _TENSORS = ("x_held", "m_held", "m_first", "has_first", "action")
+    _TENSORS = ("x_held", "m_held", "m_first", "action")
     _LATER = ("src_round", "msg_src_round")
     _SOURCES = ("src_obs", "src_have", "msg_src_obs", "msg_src_have", "msg_src_fly") + _LATER
     _BOOKS = ("rounds", "stale_ul", "stale_dl", "flying_rounds", "interval_sum",
