@@ -121,8 +121,13 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
     ap.add_argument("--powers", nargs="+", type=float, default=list(POWERS))
     ap.add_argument("--radio-dir", default=str(RADIO))
+    ap.add_argument("--perfect-dir", default=str(PERFECT),
+                    help="the family compared against (default: the perfect-channel policies)")
     ap.add_argument("--out", default=str(HERE))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--gate-only", action="store_true",
+                    help="only each method's gate power (both streams of starts); print, write "
+                         "nothing")
     ap.add_argument("--tables", action="store_true",
                     help="print the README's tables from OUT/study.json and stop")
     args = ap.parse_args()
@@ -133,8 +138,9 @@ def main() -> None:
         return
     rows, value, t0 = [], {}, time.perf_counter()
     for m in args.methods:
-        radio, perfect = str(Path(args.radio_dir) / f"{m}.pt"), str(PERFECT / f"{m}.pt")
-        for p in args.powers:
+        radio = str(Path(args.radio_dir) / f"{m}.pt")
+        perfect = str(Path(args.perfect_dir) / f"{m}.pt")
+        for p in (GATE_POWER[m],) if args.gate_only else args.powers:
             for seed in (0, 1) if p == GATE_POWER[m] else (0,):
                 scn = scn_mod.load(SCENARIO, [f"radio.downlink.power_dbm={p}"])
                 res = evaluate(scn, m, policy_path=radio, episodes=args.episodes, seed=seed,
@@ -145,7 +151,7 @@ def main() -> None:
                       f"vs {r['perfect_collision_risk']:.4f}, d {r['d_collision_risk']:+.4f} "
                       f"{[round(x, 4) for x in r['d_collision_risk_ci95']]} "
                       f"({time.perf_counter() - t0:.0f} s)", flush=True)
-        for seed in (0, 1):
+        for seed in () if args.gate_only else (0, 1):
             scn = scn_mod.load(SCENARIO, ["radio.downlink.power_dbm=48"])
             z = evaluate(scn, m, policy_path=radio, episodes=args.episodes, seed=seed,
                          channel="emulated", messages="zero", compare="perfect")
@@ -156,6 +162,8 @@ def main() -> None:
                 "d_risk_ci95": z["paired"]["collision_risk_ci95"]}
             print(f"{m:8} zero messages at 48 dBm, seed {seed}: {value[f'{m}/seed{seed}']}",
                   flush=True)
+    if args.gate_only:
+        return
     scn = scn_mod.load(SCENARIO)
     none = evaluate(scn, "none", policy_path=str(PERFECT / "none.pt"), episodes=args.episodes,
                     channel="emulated")
