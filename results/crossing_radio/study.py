@@ -49,7 +49,8 @@ def _row(method, power, seed, res) -> dict:
     return row
 
 
-def _figure(df: pd.DataFrame, path: Path, none_risk: float | None = None) -> None:
+def _figure(df: pd.DataFrame, path: Path, none_risk: float | None = None,
+            compared: str = "trained under a perfect channel") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -66,7 +67,7 @@ def _figure(df: pd.DataFrame, path: Path, none_risk: float | None = None) -> Non
             ax.plot(g.dl_power_dbm, g[f"radio_{key}"], "-o", color=colors[m], ms=4,
                     label=f"{m}, trained under the radio")
             ax.plot(g.dl_power_dbm, g[f"perfect_{key}"], "--s", color=colors[m], ms=3,
-                    alpha=0.7, label=f"{m}, trained under a perfect channel")
+                    alpha=0.7, label=f"{m}, {compared}")
         ax.set_xlabel("BS power (dBm)")
         ax.set_title(label)
         ax.grid(alpha=0.3)
@@ -82,6 +83,10 @@ def _figure(df: pd.DataFrame, path: Path, none_risk: float | None = None) -> Non
     fig.savefig(path, dpi=110)
 
 
+_LEGEND = {"perfect": "trained under a perfect channel",
+           "control": "control: the same fine-tuning under a perfect channel"}
+
+
 def _ci(v) -> str:
     return f"[{v[0]:+.4f}, {v[1]:+.4f}]"
 
@@ -89,9 +94,10 @@ def _ci(v) -> str:
 def tables(study: dict) -> str:
     """The README's tables (markdown) from study.json."""
     df = pd.DataFrame(study["rows"])
-    out = ["| method | DL (dBm) | starts | risk, radio-trained | risk, perfect-trained | "
-           "Δ risk [95 %] | ratio | arrived radio / perfect | travel (s) radio / perfect | "
-           "interval (s) radio / perfect | stale DL radio / perfect |",
+    other = study.get("compared", "perfect")
+    out = [f"| method | DL (dBm) | starts | risk, radio-trained | risk, {other} | "
+           f"Δ risk [95 %] | ratio | arrived radio / {other} | travel (s) radio / {other} | "
+           f"interval (s) radio / {other} | stale DL radio / {other} |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for _, r in df.sort_values(["method", "dl_power_dbm", "seed"]).iterrows():
         lo, hi = r.d_collision_risk_ci95
@@ -125,6 +131,8 @@ def main() -> None:
                     help="the family compared against (default: the perfect-channel policies)")
     ap.add_argument("--out", default=str(HERE))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--compared-label", default="perfect",
+                    help="the compared family's name in the tables and the figure")
     ap.add_argument("--gate-only", action="store_true",
                     help="only each method's gate power (both streams of starts); print, write "
                          "nothing")
@@ -171,9 +179,11 @@ def main() -> None:
     df = pd.DataFrame(rows)
     df.to_csv(out / "study.csv", index=False)
     (out / "study.json").write_text(json.dumps({"rows": rows, "value_at_48_dbm": value,
-                                                "none": none, "episodes": args.episodes},
+                                                "none": none, "episodes": args.episodes,
+                                                "compared": args.compared_label},
                                                indent=1))
-    _figure(df, out / "study.png", none["collision_risk"])
+    _figure(df, out / "study.png", none["collision_risk"], _LEGEND.get(args.compared_label,
+                                                                       args.compared_label))
     print(f"done in {time.perf_counter() - t0:.0f} s -> {out}")
 
 
