@@ -3,7 +3,9 @@
 # goes through the batched control round with this radio (training.channel: emulated), the BS
 # power drawn per episode over the sweep's range, so one policy serves the whole power sweep.
 # The shipped policies (cosim/policies/crossing_radio/) were fine-tuned from the perfect-channel
-# ones (cosim/policies/crossing/) under this radio; their README says how and for how long.
+# ones (cosim/policies/crossing/) under this radio, with the collision priced 3x on the command
+# line (--set world.reward.collision_penalty=3.0, so that this file keeps crossing.yaml's world);
+# their README says how and for how long, results/crossing_radio/ what it gave.
 #
 # What follows is crossing.yaml's own header.
 # A benchmark where coordination needs the helper's messages (ours, beyond the paper).
