@@ -311,19 +311,27 @@ def test_threads_beyond_the_cpus_are_refused(tmp_path, capsys):
 def test_a_sweep_of_many_cells_sorts_finished_from_todo_in_linear_time(tmp_path, monkeypatch,
                                                                         smoke_scenario):
     """run_sweep found the finished cells with a list membership test per cell: quadratic, a
-    15 min stall at the promised 10^5 cells. 30 000 cells of one scenario must take seconds."""
+    15 min stall at the promised 10^5 cells. Four times the cells must cost about four times
+    the time, not sixteen (a ratio, so that a loaded machine slows both sizes alike), and
+    30 000 cells well under a minute."""
     import cosim.jobs.sweep as sweep_mod
 
     scn = smoke_scenario()
-    many = [sweep_mod.Cell(i, {"seed": i}, scn) for i in range(30_000)]
-    monkeypatch.setattr(sweep_mod, "plan", lambda *a, **k: many)
-    monkeypatch.setattr(sweep_mod, "every_cell", lambda *a, **k: many, raising=False)
     monkeypatch.setattr(sweep_mod, "_run_cells", lambda *a, **k: None)
-    t0 = time.perf_counter()
-    outcome = sweep_mod.run_sweep(scn, tmp_path / "sw", options={"episodes": 1, "trace": False,
-                                                                 "runtime": {}})
-    assert len(outcome.cells) == 30_000 and outcome.skipped == []
-    assert time.perf_counter() - t0 < 20
+
+    def sweep(n: int) -> float:
+        many = [sweep_mod.Cell(i, {"seed": i}, scn) for i in range(n)]
+        monkeypatch.setattr(sweep_mod, "plan", lambda *a, **k: many)
+        monkeypatch.setattr(sweep_mod, "every_cell", lambda *a, **k: many, raising=False)
+        t0 = time.perf_counter()
+        outcome = sweep_mod.run_sweep(scn, tmp_path / f"sw{n}", options={
+            "episodes": 1, "trace": False, "runtime": {}})
+        assert len(outcome.cells) == n and outcome.skipped == []
+        return time.perf_counter() - t0
+
+    small, large = sweep(7_500), sweep(30_000)
+    assert large < 8 * small + 1.0, (small, large)
+    assert large < 60, large
 
 
 @pytest.mark.parametrize("what", ["scenario", "policy", "compare-policy"])
