@@ -140,6 +140,13 @@ def ou_step(
     c = ou_coefficients(h, tau_s, std_mps)
     xi1 = standard_normal(w.shape, generator, dtype=w.dtype, device=w.device)
     xi2 = standard_normal(w.shape, generator, dtype=w.dtype, device=w.device)
+    return ou_transition(w, c, xi1, xi2)
+
+
+def ou_transition(w, c: OUCoefficients, xi1, xi2):
+    """``(w1, displacement)`` from the start wind ``w`` and the standard normals ``xi1``
+    (end wind) and ``xi2`` (displacement noise), tensors or arrays alike; ``c``'s fields are
+    numbers, or arrays that broadcast against ``w`` (one sub-step length per environment)."""
     noise_w = xi1 * c.s_w
     w1 = w * c.decay + noise_w
     disp = w * c.gain + noise_w * c.x_on_w + xi2 * c.s_x
@@ -210,22 +217,14 @@ def wind_substep(
             disp = normal() * (cfg.std_mps * math.sqrt(h * GAUSSIAN_WIND_REF_S))
             return disp / h, disp
         c = _ou_coefficients_cached(h, cfg.tau_s, cfg.std_mps)
-        noise_w = normal() * c.s_w
-        xi2 = normal()
-        w1 = w * c.decay + noise_w
-        disp = w * c.gain + noise_w * c.x_on_w + xi2 * c.s_x
-        return w1, disp
+        return ou_transition(w, c, normal(), normal())  # xi1, then xi2
     col = h[:, None, None]
     if cfg.model == "gaussian":
         scale = (cfg.std_mps * sqrt(h * GAUSSIAN_WIND_REF_S)).astype(w.dtype)
         disp = normal() * scale[:, None, None]
         return disp / col.astype(w.dtype), disp
     c = _ou_coefficients_per_env(h, cfg.tau_s, cfg.std_mps, w.dtype)
-    noise_w = normal() * c["s_w"]
-    xi2 = normal()
-    w1 = w * c["decay"] + noise_w
-    disp = w * c["gain"] + noise_w * c["x_on_w"] + xi2 * c["s_x"]
-    return w1, disp
+    return ou_transition(w, c, normal(), normal())
 
 
 def _normal_on(w: np.ndarray, generator: GeneratorLike,
@@ -244,13 +243,12 @@ def _normal_on(w: np.ndarray, generator: GeneratorLike,
 
 
 def _ou_coefficients_per_env(h: np.ndarray, tau_s: float, std_mps: float,
-                             dtype: type) -> dict[str, np.ndarray]:
-    """:func:`ou_coefficients` for ``(E,)`` sub-step lengths, as ``(E, 1, 1)`` arrays of
-    ``dtype`` (the float64 arithmetic of the scalar version, element by element)."""
+                             dtype: type) -> OUCoefficients:
+    """:func:`ou_coefficients` for ``(E,)`` sub-step lengths, each field an ``(E, 1, 1)``
+    array of ``dtype`` (the float64 arithmetic of the scalar version, element by element)."""
     hh = h.astype(float)
     table = {float(x): _ou_coefficients_cached(float(x), tau_s, std_mps) for x in np.unique(hh)}
-    out = {}
-    for name in OUCoefficients._fields:
-        vals = np.array([getattr(table[float(x)], name) for x in hh], dtype=np.float64)
-        out[name] = vals.astype(dtype)[:, None, None]
-    return out
+    return OUCoefficients(*(
+        np.array([getattr(table[float(x)], name) for x in hh],
+                 dtype=np.float64).astype(dtype)[:, None, None]
+        for name in OUCoefficients._fields))
