@@ -12,7 +12,8 @@ from typing import Any
 
 from cosim.trace.schemas import FRAME_ID
 
-__all__ = ["JsonTemplate", "ScenePainter", "SceneStyle", "as_rows", "float_texts", "point"]
+__all__ = ["JsonTemplate", "ScenePainter", "SceneStyle", "as_rows", "float_texts", "point",
+           "points"]
 
 
 def as_rows(a: Any, width: tuple[int, ...], what: str):
@@ -34,6 +35,21 @@ def point(a: Any, what: str):
     if arr.shape[0] != 3:
         raise ValueError(f"{what} must have 2 or 3 coordinates, got {arr.shape[0]}")
     return arr
+
+
+def points(a: Any, what: str) -> list:
+    """One point (:func:`point`) or a list of them (rows): the 3-vectors of the scene. An
+    ``(M, 2)`` or ``(M, 3)`` array (one destination per UAV) is converted all rows at once."""
+    import numpy as np
+
+    arr = np.asarray(a, dtype=float)
+    if arr.ndim <= 1:
+        return [point(arr, what)]
+    if arr.ndim == 2 and arr.shape[1] in (2, 3):
+        if arr.shape[1] == 2:
+            arr = np.concatenate((arr, np.zeros((arr.shape[0], 1))), axis=1)
+        return list(arr)
+    return [point(row, what) for row in arr]
 
 
 def _vec(x: float, y: float, z: float) -> dict:

@@ -24,7 +24,7 @@ from mcap.writer import CompressionType, Writer
 
 from cosim.atomic import commit_temp, discard_temp, temp_path_for, to_jsonable
 from cosim.trace import chunks
-from cosim.trace.scene import ScenePainter, SceneStyle, as_rows, point
+from cosim.trace.scene import ScenePainter, SceneStyle, as_rows, point, points
 from cosim.trace.schemas import (
     CHANNEL_SCHEMAS,
     DROP_CONVERTERS,
@@ -386,14 +386,7 @@ class TraceWriter:
             raise ValueError(f"arrived has {arr.shape[0]} entries, positions {n}")
         arr_b = [bool(a) for a in arr]
         bs = point(bs_position_m, "bs_position_m")
-        dest = np.asarray(destination_m, dtype=float)
-        if dest.ndim == 2 and dest.shape[1] in (2, 3):  # one per UAV: all rows at once
-            if dest.shape[1] == 2:
-                dest = np.concatenate((dest, np.zeros((dest.shape[0], 1))), axis=1)
-            dests = list(dest)
-        else:
-            dests = [point(dest, "destination_m")] if dest.ndim <= 1 else \
-                [point(d, "destination_m") for d in dest]
+        dests = points(destination_m, "destination_m")
 
         self._write(TOPIC_STATE, {"t_s": float(t_s), "positions": finite_list(pos),
                                   "velocities": finite_list(vel), "arrived": arr_b}, ns)
