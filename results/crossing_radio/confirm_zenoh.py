@@ -15,13 +15,10 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+from study import GATE_POWER, PERFECT, ROOT, SCENARIO  # this folder's study
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parents[1]
-SCENARIO = ROOT / "scenarios" / "crossing_radio.yaml"
-PERFECT = ROOT / "cosim" / "policies" / "crossing"
 COSIM = str(Path(sys.executable).parent / "cosim")  # the console script beside this python
-DEFAULT_POWERS = {"isha1": (28, 48), "isha3": (32, 48), "mha3": (32, 48), "vanilla": (44, 48)}
+DEFAULT_POWERS = {m: (p, 48) for m, p in sorted(GATE_POWER.items())}  # the gate's, all fresh
 
 
 def _run(policy: Path, method: str, power: float, episodes: int, out: Path) -> None:

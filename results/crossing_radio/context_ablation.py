@@ -13,14 +13,13 @@ import argparse
 import copy
 
 import torch
+from study import GATE_POWER, METHODS  # this folder's study
 
 from cosim import scenario as scn_mod
 from cosim.jobs.evaluate import rollout
 from cosim.jobs.train import set_threads
 from cosim.plant.metrics import summarize
 from cosim.policy import Policy, load_shipped
-
-GATE_POWER = {"vanilla": 44, "mha3": 32, "isha3": 32, "isha1": 28}
 
 
 def without_context(policy: Policy) -> Policy:
@@ -40,7 +39,7 @@ def main() -> None:
     print("| method (gate power) | moved (m) | risk | risk, context zeroed | arrived / zeroed | "
           "context weights | all weights |")
     print("|---|---|---|---|---|---|---|")
-    for m, power in GATE_POWER.items():
+    for m, power in ((m, GATE_POWER[m]) for m in METHODS):
         scn = scn_mod.load(scn_mod.builtin_path("crossing_radio"),
                            [f"radio.downlink.power_dbm={power}"])
         pol = load_shipped(m, "crossing_radio")

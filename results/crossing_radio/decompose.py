@@ -14,20 +14,13 @@ stale downlinks. Writes decompose.csv beside this file and prints the README's t
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import pandas as pd
+from study import GATE_POWER, HERE, METHODS, PERFECT, SCENARIO  # this folder's study
 
 from cosim import scenario as scn_mod
 from cosim.jobs.evaluate import evaluate
 from cosim.jobs.train import set_threads
-
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parents[1]
-SCENARIO = ROOT / "scenarios" / "crossing_radio.yaml"
-PERFECT = ROOT / "cosim" / "policies" / "crossing"
-METHODS = ("vanilla", "mha3", "isha3", "isha1")
-GATE_POWER = {"isha1": 28, "mha3": 32, "isha3": 32, "vanilla": 44}
 
 
 def conditions(method: str) -> list[tuple[str, str, list[str]]]:
