@@ -29,12 +29,10 @@ CONFIGS = ((1, 4), (1, 16), (1, 64), (64, 16))  # (E, N)
 
 
 def world_for(n_envs: int, n_uavs: int) -> World:
-    k = (n_uavs / 16) ** 0.5
+    # the circle grows with N by the scenario's own crossing_reference_uavs (cosim.scenario.scale)
     base = S.load(S.builtin_path("crossing")).model_dump(mode="json", exclude={"sweep"})
     scn = S.from_dict(apply_overrides(base, {
         "world.num_uavs": n_uavs, "world.horizon_s": 4e4,
-        "world.start.crossing_reference_uavs": None,
-        "world.start.crossing_radius_m": 120 * k, "world.start.crossing_radius_jitter_m": 24 * k,
         "world.start.crossing_destination_jitter": 0.0}))
     world = World(scn.world, n_envs=n_envs)
     if n_envs == 1:
